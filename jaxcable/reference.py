@@ -1,0 +1,145 @@
+r"""Independent NumPy + HiGHS references for the acceleration-limit LP (tests, benchmarks).
+
+Nothing here is used by the engine. The LP is rebuilt from the paper's equations in NumPy
+(eq. 1 for ``S``, eq. 7 for the torques with ``l'`` and ``l''`` of eqs. 12-13) and handed to
+HiGHS, either through ``scipy.optimize.linprog(method="highs")`` or through ``highspy`` with a
+reused model. Requires the test extras (``pip install -e .[test]``).
+
+Variables ``x = (tau_live (k), a)``; the LP of eqs. 20-22:
+``S tau - m a d = -m g``, ``tau_min <= tau <= tau_max``, and with actuator dynamics
+``c_min <= c_l(tau_l, a) <= c_max`` for each live cable.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxcable.robot import CableRobot
+
+__all__ = ["lp_data", "limits_linprog", "HighsLimits"]
+
+
+def lp_data(
+    robot: CableRobot, r, d, v, broken: int | None, actuator: bool
+) -> tuple[np.ndarray, ...]:
+    r"""Dense LP data ``(A_eq, b_eq, A_ub, b_ub, lb, ub)`` for one sample, in NumPy."""
+    anchors = np.asarray(robot.anchors, float)
+    m = anchors.shape[0]
+    live = [i for i in range(m) if i != broken]
+    r, d, v = (np.asarray(x, float) for x in (r, d, v))
+    d = d / np.linalg.norm(d)
+    vec = anchors[live] - r
+    length = np.linalg.norm(vec, axis=1)
+    u = vec / length[:, None]  # eq. 1
+    mass = float(robot.mass)
+    g = np.asarray(robot.gravity, float)
+    k = len(live)
+    a_eq = np.hstack([u.T, -mass * d[:, None]])
+    b_eq = -mass * g
+    lb = np.append(np.asarray(robot.tau_min, float)[live], -np.inf)
+    ub = np.append(np.asarray(robot.tau_max, float)[live], np.inf)
+    if not actuator:
+        return a_eq, b_eq, np.zeros((0, k + 1)), np.zeros(0), lb, ub
+    rho = np.asarray(robot.rho, float)[live]
+    jm = np.asarray(robot.jm, float)[live]
+    b = np.asarray(robot.b, float)[live]
+    # l' = -u.v ; l'' = -u.(a d) - u'.v with u' = -(I - u u^T) v / l   (eqs. 12-13)
+    ld = -(u @ v)
+    udot = -(v[None, :] - (u @ v)[:, None] * u) / length[:, None]
+    ldd_const = -np.sum(udot * v[None, :], axis=1)
+    ldd_a = -(u @ d)
+    # eq. 7: c = jm/rho l'' + b/rho l' - rho tau  =  const + coef_a a - rho tau
+    const = jm / rho * ldd_const + b / rho * ld
+    coef_a = jm / rho * ldd_a
+    rows = np.zeros((k, k + 1))
+    rows[np.arange(k), np.arange(k)] = -rho
+    rows[:, k] = coef_a
+    c_min = np.asarray(robot.c_min, float)[live]
+    c_max = np.asarray(robot.c_max, float)[live]
+    a_ub = np.vstack([rows, -rows])  # c <= c_max ; -c <= -c_min
+    b_ub = np.concatenate([c_max - const, -(c_min - const)])
+    return a_eq, b_eq, a_ub, b_ub, lb, ub
+
+
+def limits_linprog(
+    robot: CableRobot, r, d, v, broken: int | None = None, actuator: bool = True
+) -> tuple[float, float, bool]:
+    r"""``(a_min, a_max, feasible)`` by ``scipy.optimize.linprog(method="highs")``."""
+    from scipy.optimize import linprog
+
+    a_eq, b_eq, a_ub, b_ub, lb, ub = lp_data(robot, r, d, v, broken, actuator)
+    n = a_eq.shape[1]
+    out = []
+    for sign in (1.0, -1.0):  # min a, then max a
+        c = np.zeros(n)
+        c[-1] = sign
+        res = linprog(
+            c,
+            A_ub=a_ub if len(b_ub) else None,
+            b_ub=b_ub if len(b_ub) else None,
+            A_eq=a_eq,
+            b_eq=b_eq,
+            bounds=list(zip(lb, ub, strict=True)),
+            method="highs",
+            options={"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10},
+        )
+        if res.status == 2:
+            return np.nan, np.nan, False
+        if res.status != 0:
+            raise RuntimeError(f"linprog failed: {res.message}")
+        out.append(res.x[-1])
+    return out[0], out[1], True
+
+
+class HighsLimits:
+    r"""The same LP through ``highspy`` with one reused model (for the benchmark).
+
+    The model's structure is built once for ``k`` live cables; each call changes the matrix
+    coefficients, bounds and objective in place and re-solves (warm start from the last basis).
+    """
+
+    def __init__(self, k: int, actuator: bool):
+        import highspy
+
+        self.k, self.actuator = k, actuator
+        self.h = highspy.Highs()
+        self.h.setOptionValue("output_flag", False)
+        self.h.setOptionValue("primal_feasibility_tolerance", 1e-10)
+        self.h.setOptionValue("dual_feasibility_tolerance", 1e-10)
+        self._inf = highspy.kHighsInf
+        self._ok = highspy.HighsModelStatus.kOptimal
+        self._infeasible = highspy.HighsModelStatus.kInfeasible
+        self._built = False
+
+    def __call__(self, robot, r, d, v, broken) -> tuple[float, float, bool]:
+        a_eq, b_eq, a_ub, b_ub, lb, ub = lp_data(robot, r, d, v, broken, self.actuator)
+        a = np.vstack([a_eq, a_ub])
+        row_lo = np.concatenate([b_eq, np.full(len(b_ub), -self._inf)])
+        row_hi = np.concatenate([b_eq, b_ub])
+        lb = np.where(np.isfinite(lb), lb, -self._inf)
+        ub = np.where(np.isfinite(ub), ub, self._inf)
+        n = a.shape[1]
+        h = self.h
+        if not self._built:
+            h.addVars(n, lb, ub)
+            for i in range(a.shape[0]):
+                nz = np.flatnonzero(np.ones(n))
+                h.addRow(row_lo[i], row_hi[i], n, nz.astype(np.int32), a[i])
+            self._built = True
+        else:
+            h.changeColsBounds(n, np.arange(n, dtype=np.int32), lb, ub)
+            h.changeRowsBounds(a.shape[0], np.arange(a.shape[0], dtype=np.int32), row_lo, row_hi)
+            for i in range(a.shape[0]):
+                for j in range(n):
+                    h.changeCoeff(i, j, a[i, j])
+        out = []
+        for sign in (1.0, -1.0):
+            h.changeColCost(n - 1, sign)
+            h.run()
+            status = h.getModelStatus()
+            if status == self._infeasible:
+                return np.nan, np.nan, False
+            if status != self._ok:
+                raise RuntimeError(f"highspy: {h.modelStatusToString(status)}")
+            out.append(h.getSolution().col_value[n - 1])
+        return out[0], out[1], True

@@ -1,0 +1,208 @@
+r"""The point-mass cable robot model (paper section 2, Table 1).
+
+A :class:`CableRobot` is an immutable PyTree: every float (anchors, mass, gravity, tension
+bounds and the actuator parameters of eq. 4) is a leaf that ``jax.grad`` and ``jax.vmap``
+reach. Per-cable quantities are stored with shape ``(m,)`` whatever the user passed (a scalar is
+broadcast), so kernels never branch on how a parameter was given.
+
+Cable numbering: code indexes cables from 0; the paper's (inferred) cable 1..4 are indices
+0..3 with anchors at the corners (0,0,h), (L1,0,h), (L1,L2,h), (0,L2,h)
+(``shared/PAPER-NOTES.md``). User-facing text says "cable i+1".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["CableRobot", "make_robot", "paper_robot", "validate_robot", "PER_CABLE_FIELDS"]
+
+#: Fields that hold one value per cable (shape ``(m,)``).
+PER_CABLE_FIELDS = ("tau_min", "tau_max", "rho", "jm", "b", "c_min", "c_max")
+
+# Table 1 of the paper; rho from PAPER-NOTES.md (Table 1 omits it).
+PAPER_L1, PAPER_L2, PAPER_H = 2.4, 1.6, 1.0
+PAPER_DEFAULTS: dict[str, Any] = dict(
+    anchors=[
+        [0.0, 0.0, PAPER_H],
+        [PAPER_L1, 0.0, PAPER_H],
+        [PAPER_L1, PAPER_L2, PAPER_H],
+        [0.0, PAPER_L2, PAPER_H],
+    ],
+    mass=3.0,
+    gravity=[0.0, 0.0, -9.81],
+    tau_min=5.0,
+    tau_max=50.0,
+    # Largest drum radius at which |c| <= 2 N m holds tau_max = 50 N statically (notes).
+    rho=0.04,
+    jm=5e-4,
+    b=1.6e-3,
+    c_min=-2.0,
+    c_max=2.0,
+)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class CableRobot:
+    r"""A suspended or fully constrained point-mass robot with ``m`` cables and actuators.
+
+    Attributes (SI units):
+        anchors: ``(m, 3)`` pulley exit points a_i [m] (eq. 28).
+        mass: ``()`` end-effector mass m [kg].
+        gravity: ``(3,)`` gravitational acceleration g [m/s^2]; the weight is G = m g (eq. 15).
+        tau_min, tau_max: ``(m,)`` tension bounds of every live cable [N].
+        rho: ``(m,)`` drum radius [m] (eq. 6).
+        jm: ``(m,)`` motor inertia [kg m^2] (eq. 4).
+        b: ``(m,)`` motor viscous friction [N m s] (eq. 4).
+        c_min, c_max: ``(m,)`` motor torque bounds [N m]. A pulling motor has negative torque
+            (eq. 7 convention of the notes), so ``c_min`` is the pulling limit.
+    """
+
+    anchors: jax.Array
+    mass: jax.Array
+    gravity: jax.Array
+    tau_min: jax.Array
+    tau_max: jax.Array
+    rho: jax.Array
+    jm: jax.Array
+    b: jax.Array
+    c_min: jax.Array
+    c_max: jax.Array
+
+    @property
+    def n_cables(self) -> int:
+        """Number of cables ``m`` (static: it comes from the array shape)."""
+        return self.anchors.shape[-2]
+
+    def replace(self, **changes: Any) -> CableRobot:
+        """A copy with some fields changed (values are coerced and broadcast as in
+        :func:`make_robot`, and validated when concrete)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        unknown = set(changes) - set(fields)
+        if unknown:
+            raise TypeError(f"unknown robot field(s) {sorted(unknown)}; known: {sorted(fields)}")
+        fields.update(changes)
+        return make_robot(**fields)
+
+
+def _as_float(x: Any) -> jax.Array:
+    """Coerce to a JAX float array (keeps the dtype of float inputs, tracers included)."""
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(jnp.result_type(float))
+    return x
+
+
+def _concrete(x: Any) -> np.ndarray | None:
+    """``x`` as a NumPy array, or None if it is a tracer (checks are skipped under tracing)."""
+    if isinstance(x, jax.core.Tracer):
+        return None
+    return np.asarray(x)
+
+
+def make_robot(
+    *,
+    anchors: Any,
+    mass: Any,
+    gravity: Any,
+    tau_min: Any,
+    tau_max: Any,
+    rho: Any,
+    jm: Any,
+    b: Any,
+    c_min: Any,
+    c_max: Any,
+) -> CableRobot:
+    r"""Build a :class:`CableRobot`, broadcasting per-cable scalars to shape ``(m,)``.
+
+    Every argument may be a Python number, a NumPy/JAX array or a JAX tracer. Concrete values
+    are validated (:func:`validate_robot`); traced values are not (they cannot be inspected).
+
+    Raises:
+        ValueError: a field has the wrong shape or an invalid value; the message names it.
+    """
+    anchors = _as_float(anchors)
+    if anchors.ndim != 2 or anchors.shape[1] != 3:
+        raise ValueError(f"anchors: expected shape (m, 3), got {tuple(anchors.shape)}")
+    m = anchors.shape[0]
+    if m < 3:
+        raise ValueError(f"anchors: a cable robot needs at least 3 cables, got {m}")
+    dtype = anchors.dtype
+    mass = _as_float(mass).astype(dtype)
+    if mass.shape != ():
+        raise ValueError(f"mass: expected a scalar, got shape {tuple(mass.shape)}")
+    gravity = _as_float(gravity).astype(dtype)
+    if gravity.shape != (3,):
+        raise ValueError(f"gravity: expected shape (3,), got {tuple(gravity.shape)}")
+    per_cable = {}
+    for name, value in dict(
+        tau_min=tau_min, tau_max=tau_max, rho=rho, jm=jm, b=b, c_min=c_min, c_max=c_max
+    ).items():
+        arr = _as_float(value).astype(dtype)
+        if arr.shape not in ((), (m,)):
+            raise ValueError(
+                f"{name}: expected a scalar or one value per cable (shape ({m},)), "
+                f"got shape {tuple(arr.shape)}"
+            )
+        per_cable[name] = jnp.broadcast_to(arr, (m,))
+    robot = CableRobot(anchors=anchors, mass=mass, gravity=gravity, **per_cable)
+    validate_robot(robot)
+    return robot
+
+
+def validate_robot(robot: CableRobot) -> None:
+    r"""Check the values of a robot whose leaves are concrete; raise ``ValueError`` naming the
+    field and what is expected. Traced leaves are skipped."""
+
+    def check(name: str, ok: Any, expected: str, value: Any) -> None:
+        if ok is not None and not bool(np.all(ok)):
+            raise ValueError(f"{name}: expected {expected}, got {np.asarray(value).tolist()}")
+
+    vals = {f.name: _concrete(getattr(robot, f.name)) for f in dataclasses.fields(robot)}
+    for name, v in vals.items():
+        check(name, None if v is None else np.isfinite(v), "finite values", v)
+    mass, rho = vals["mass"], vals["rho"]
+    check("mass", None if mass is None else mass > 0, "a positive mass [kg]", mass)
+    check("rho", None if rho is None else rho > 0, "a positive drum radius [m]", rho)
+    for name in ("jm", "b"):
+        v = vals[name]
+        check(name, None if v is None else v >= 0, "non-negative values", v)
+    lo, hi = vals["tau_min"], vals["tau_max"]
+    if lo is not None and hi is not None:
+        check("tau_min", lo >= 0, "non-negative tensions [N]", lo)
+        check("tau_min", lo <= hi, f"tau_min <= tau_max (tau_max = {hi.tolist()})", lo)
+    lo, hi = vals["c_min"], vals["c_max"]
+    if lo is not None and hi is not None:
+        check("c_min", lo < hi, f"c_min < c_max (c_max = {hi.tolist()})", lo)
+    a = vals["anchors"]
+    if a is not None:
+        dist = np.linalg.norm(a[:, None, :] - a[None, :, :], axis=-1)
+        i, j = np.triu_indices(a.shape[0], k=1)
+        close = dist[i, j] < 1e-9
+        if np.any(close):
+            k = int(np.argmax(close))
+            raise ValueError(
+                f"anchors: anchors {i[k]} and {j[k]} (cables {i[k] + 1} and {j[k] + 1}) "
+                f"coincide at {a[i[k]].tolist()}; every cable needs its own anchor"
+            )
+
+
+def paper_robot(**overrides: Any) -> CableRobot:
+    r"""The robot of the paper's Table 1 with the anchors and drum radius of the notes.
+
+    Keyword overrides (any of ``anchors`` ``(m, 3)``, ``mass``, ``gravity``, ``tau_min``,
+    ``tau_max``, ``rho``, ``jm``, ``b``, ``c_min``, ``c_max``) replace the defaults and may be
+    JAX values, tracers included, so that ``jax.grad(lambda rho: f(paper_robot(rho=rho)))``
+    works. Changing ``anchors`` changes the number of cables.
+    """
+    unknown = set(overrides) - set(PAPER_DEFAULTS)
+    if unknown:
+        raise TypeError(
+            f"paper_robot: unknown override(s) {sorted(unknown)}; known: {sorted(PAPER_DEFAULTS)}"
+        )
+    return make_robot(**{**PAPER_DEFAULTS, **overrides})
