@@ -39,9 +39,26 @@ def norm3(x: jax.Array) -> jax.Array:
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
 
 
+#: Longest axis reduced by an unrolled chain; longer ones use XLA's reduction (an unrolled chain
+#: of hundreds of rows, differentiated, made compile times and memory explode).
+CHAIN_MAX = 64
+
+_REDUCERS = {
+    jnp.maximum: jnp.max,
+    jnp.minimum: jnp.min,
+    jnp.logical_and: jnp.all,
+    jnp.logical_or: jnp.any,
+    jnp.add: jnp.sum,
+}
+
+
 def reduce_last(op, x: jax.Array) -> jax.Array:
-    """Reduce the (small, static) last axis by a chain of elementwise ``op``."""
-    return functools.reduce(op, [x[..., i] for i in range(x.shape[-1])])
+    """Reduce the (small, static) last axis by a chain of elementwise ``op`` (one of
+    maximum, minimum, logical_and, logical_or, add)."""
+    n = x.shape[-1]
+    if n > CHAIN_MAX:
+        return _REDUCERS[op](x, axis=-1)
+    return functools.reduce(op, [x[..., i] for i in range(n)])
 
 
 def select_live(x: jax.Array, broken: jax.Array | None) -> jax.Array:

@@ -161,17 +161,24 @@ def limits_four(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Array, j
     an = jnp.abs(n)
 
     # Lower bounds |n_l| lambda + f_low(l) >= 0, upper bounds -|n_l'| lambda + f_up(l') >= 0;
-    # eliminating lambda: |n_l'| f_low(l) + |n_l| f_up(l') >= 0 for all l, l' (indices l, l',
-    # row of l, row of l'). A cable with n_l = 0 thus gets f >= 0 through its partners.
-    def combine(low, up):
-        return (
-            an[None, :, None, None] * low[:, None, :, None]
-            + an[:, None, None, None] * up[None, :, None, :]
-        )
+    # eliminating lambda: |n_l'| f_low(l) + |n_l| f_up(l') >= 0 for all l != l' (indices
+    # l, l', row of l, row of l'). A cable with n_l = 0 thus gets f >= 0 through its partners.
+    ii, jj = (jnp.array(x) for x in zip(*itertools.permutations(range(4), 2), strict=True))
 
-    c0 = combine(low0, up0)
-    c1 = combine(low1, up1)
-    lower, upper, ok = interval_from_rows([c0.reshape(-1)], [c1.reshape(-1)])
+    def combine(low, up):
+        return an[jj, None, None] * low[ii, :, None] + an[ii, None, None] * up[jj, None, :]
+
+    # For l = l' the combination is the cable's own box lo_l <= hi_l, written directly: the
+    # t_l terms cancel exactly, and left to the compiler (FMA contraction) the cancellation
+    # leaves ~1e-17 slopes that corrupted reverse-mode gradients under jit.
+    own0 = [p.tau_max - p.tau_min]
+    own1 = [jnp.zeros_like(t0)]
+    if actuator:
+        own0 += [big_q - big_p, big_q - p.tau_min, p.tau_max - big_p]
+        own1 += [jnp.zeros_like(t0), q, -q]
+    c0 = [combine(low0, up0).reshape(-1), jnp.stack(own0, axis=-1).reshape(-1)]
+    c1 = [combine(low1, up1).reshape(-1), jnp.stack(own1, axis=-1).reshape(-1)]
+    lower, upper, ok = interval_from_rows(c0, c1)
     feasible = ok & regular & p.valid
     nan = jnp.asarray(jnp.nan, dtype)
     return jnp.where(feasible, lower, nan), jnp.where(feasible, upper, nan), feasible

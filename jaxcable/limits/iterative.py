@@ -44,12 +44,14 @@ def _tensions(p: LineProblem, a: jax.Array) -> jax.Array:
 def _passes(p: LineProblem, a: jax.Array) -> jax.Array:
     tau = _tensions(p, a)
     rtol = 1e3 * float(jnp.finfo(tau.dtype).eps)
-    tol = rtol * (1.0 + p.tau_max)
-    ok = jnp.all((tau >= p.tau_min - tol) & (tau <= p.tau_max + tol), axis=-1)
+    tol = (rtol * (1.0 + p.tau_max))[None, :]
+    lo, hi = p.tau_min[None, :], p.tau_max[None, :]
+    ok = jnp.all((tau >= lo - tol) & (tau <= hi + tol), axis=-1)
     # Eq. 7 with r'' = a d: c = -rho tau - e a - kappa.
-    c = -p.rho * tau - p.e * a[:, None] - p.kappa
-    ctol = rtol * (1.0 + jnp.abs(p.c_max) + jnp.abs(p.c_min))
-    ok = ok & jnp.all((c >= p.c_min - ctol) & (c <= p.c_max + ctol), axis=-1)
+    c = -p.rho[None, :] * tau - p.e[None, :] * a[:, None] - p.kappa[None, :]
+    ctol = (rtol * (1.0 + jnp.abs(p.c_max) + jnp.abs(p.c_min)))[None, :]
+    lo, hi = p.c_min[None, :], p.c_max[None, :]
+    ok = ok & jnp.all((c >= lo - ctol) & (c <= hi + ctol), axis=-1)
     return ok
 
 

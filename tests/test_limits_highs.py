@@ -1,0 +1,95 @@
+"""Exactness: the limits equal the LP optimum of scipy's HiGHS on seeded random cases.
+
+Per layout (3 and 4 live cables of the paper's robot, a 6-cable suspended and an 8-cable fully
+constrained robot) and variant (with and without actuator dynamics, zero and non-zero
+velocity): 2,000 cases over 10 robots with randomised parameters, infeasible ones included.
+"""
+
+import numpy as np
+import pytest
+from layouts import LAYOUT_BOXES, cube_robot, hexagon_robot
+
+import jaxcable as jc
+from jaxcable.reference import limits_linprog
+
+N_CASES = 2000
+N_ROBOTS = 10
+# HiGHS solves to 1e-10 primal/dual feasibility here; the optimum of these small, well-scaled
+# LPs is then accurate to ~1e-12, and the engine's closed forms to ~1e-13 (measured).
+REL_TOL = 1e-9
+
+LAYOUTS = {
+    "paper-3live": (jc.paper_robot, "paper", 2),
+    "paper-4live": (jc.paper_robot, "paper", None),
+    "hex6": (hexagon_robot, "hex6", None),
+    "cube8": (cube_robot, "cube8", None),
+    # one broken cable of the larger robots (5 and 7 live cables), fewer cases
+    "hex6-broken": (hexagon_robot, "hex6", 1),
+    "cube8-broken": (cube_robot, "cube8", 3),
+}
+
+
+def random_robot(make, rng):
+    m = make().n_cables
+    return make(
+        mass=rng.uniform(1.0, 5.0),
+        tau_min=rng.uniform(0.0, 10.0),
+        tau_max=rng.uniform(30.0, 80.0),
+        rho=rng.uniform(0.02, 0.05, size=m),
+        jm=rng.uniform(1e-4, 1e-3, size=m),
+        b=rng.uniform(0.0, 5e-3),
+        c_min=rng.uniform(-3.0, -1.0, size=m),
+        c_max=rng.uniform(1.0, 3.0),
+    )
+
+
+def random_cases(box, n, rng, moving):
+    lo, hi = box
+    r = rng.uniform(lo, hi, size=(n, 3))
+    d = rng.normal(size=(n, 3))
+    v = rng.normal(size=(n, 3)) if moving else np.zeros((n, 3))
+    return r, d, v
+
+
+def compare(robot, r, d, v, broken, actuator, method="exact"):
+    lim = jc.accel_limits(robot, r, d, v, broken=broken, actuator=actuator, method=method)
+    ours = [np.asarray(x) for x in lim]
+    ref = np.array([limits_linprog(robot, *x, broken, actuator) for x in zip(r, d, v, strict=True)])
+    feas = ref[:, 2].astype(bool)
+    np.testing.assert_array_equal(ours[2], feas, err_msg="feasibility differs from HiGHS")
+    for k in (0, 1):
+        np.testing.assert_allclose(
+            ours[k][feas], ref[feas, k], rtol=REL_TOL, atol=REL_TOL,
+            err_msg=("a_min", "a_max")[k],
+        )  # fmt: skip
+        assert np.all(np.isnan(ours[k][~feas]))
+    return feas
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("moving", [False, True], ids=["v0", "v"])
+@pytest.mark.parametrize("actuator", [False, True], ids=["no-actuator", "actuator"])
+@pytest.mark.parametrize("layout", list(LAYOUTS))
+def test_limits_match_highs(layout, actuator, moving):
+    make, box, broken = LAYOUTS[layout]
+    n = N_CASES if not layout.endswith("broken") else N_CASES // 5
+    seed = [*LAYOUTS].index(layout) * 4 + 2 * actuator + moving  # stable across runs
+    rng = np.random.default_rng(seed)
+    feasible = []
+    per = n // N_ROBOTS
+    for _ in range(N_ROBOTS):
+        robot = random_robot(make, rng)
+        r, d, v = random_cases(LAYOUT_BOXES[box], per, rng, moving)
+        feasible.append(compare(robot, r, d, v, broken, actuator))
+    feasible = np.concatenate(feasible)
+    # The random set must exercise both outcomes.
+    assert 0.05 < feasible.mean() < 0.95, feasible.mean()
+
+
+@pytest.mark.parametrize("broken", [2, None], ids=["3live", "4live"])
+def test_general_zonotope_solver_matches_highs_on_small_layouts(broken):
+    # The general solver, forced where the specialised closed forms normally run.
+    rng = np.random.default_rng(11)
+    robot = random_robot(jc.paper_robot, rng)
+    r, d, v = random_cases(LAYOUT_BOXES["paper"], 300, rng, moving=True)
+    compare(robot, r, d, v, broken, True, method="zonotope")
