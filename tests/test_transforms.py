@@ -124,10 +124,10 @@ def test_library_runs_in_float32():
         assert abs(n32 - int(lim.feasible.sum())) <= 2  # boundary cases may flip in float32
 
 
-def test_sharded_over_two_cpu_devices_equals_one_device(paper):
+def test_sharded_over_two_cpu_devices_equals_one_device(paper, tmp_path):
     out = _run(
         """
-        import jax
+        import os, jax
         jax.config.update("jax_enable_x64", True)
         import numpy as np, jaxcable as jc
         from jaxcable.parallel import shard_batch
@@ -139,16 +139,27 @@ def test_sharded_over_two_cpu_devices_equals_one_device(paper):
         assert len(rs.sharding.device_set) == 2
         lim = jc.accel_limits(jc.paper_robot(), rs, ds, vs, broken=2)
         assert len(lim.a_max.sharding.device_set) == 2
-        np.save("/tmp/jaxcable_sharded.npy", np.asarray(lim.a_max)[:n])
+        np.save(os.environ["OUT"], np.asarray(lim.a_max)[:n])
         print("ok")
     """,
-        {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
+        {
+            "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+            "OUT": str(tmp_path / "sharded.npy"),
+        },
     )
     assert out.strip().endswith("ok")
     rng = np.random.default_rng(0)
     r, d, v = (rng.normal(size=(1001, 3)) * s + o for s, o in ((0.6, 0.8), (1.0, 0.0), (1.0, 0.0)))
     ref = jc.accel_limits(paper, r, d, v, broken=2)
-    np.testing.assert_array_equal(np.load("/tmp/jaxcable_sharded.npy"), np.asarray(ref.a_max))
+    # Equal to rounding, not bit for bit: XLA vectorises each shard's loop with a different
+    # remainder, which changes a few last bits (measured <= 2e-14 relative).
+    np.testing.assert_allclose(
+        np.load(str(tmp_path / "sharded.npy")),
+        np.asarray(ref.a_max),
+        rtol=1e-12,
+        atol=1e-12,
+        equal_nan=True,
+    )
 
 
 def test_cli_version_help_and_limits_table():
