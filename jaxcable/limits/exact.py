@@ -179,10 +179,12 @@ def limits_four(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Array, j
     # Lower bounds |n_l| lambda + f_low(l) >= 0, upper bounds -|n_l'| lambda + f_up(l') >= 0;
     # eliminating lambda: |n_l'| f_low(l) + |n_l| f_up(l') >= 0 for all l != l' (indices
     # l, l', row of l, row of l'). A cable with n_l = 0 thus gets f >= 0 through its partners.
-    ii, jj = (jnp.array(x) for x in zip(*itertools.permutations(range(4), 2), strict=True))
+    pairs = list(itertools.permutations(range(4), 2))  # static: slices, not gathers
 
     def combine(low, up):
-        return an[jj, None, None] * low[ii, :, None] + an[ii, None, None] * up[jj, None, :]
+        return jnp.stack(
+            [an[j] * low[i][:, None] + an[i] * up[j][None, :] for i, j in pairs]
+        )  # (12, R, R)
 
     # For l = l' the combination is the cable's own box lo_l <= hi_l, written directly: the
     # t_l terms cancel exactly, and left to the compiler (FMA contraction) the cancellation
