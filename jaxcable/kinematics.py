@@ -15,6 +15,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxcable._small import norm3
 from jaxcable.robot import CableRobot
 
 __all__ = [
@@ -33,13 +34,6 @@ __all__ = [
 ]
 
 
-def _safe_norm(x: jax.Array, axis: int = -1) -> jax.Array:
-    """Euclidean norm with a finite gradient at zero (the "double where")."""
-    sq = jnp.sum(x * x, axis=axis)
-    pos = sq > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
-
-
 def cable_vectors(anchors: jax.Array, r: jax.Array) -> jax.Array:
     r"""Cable vectors ``l_i = a_i - r`` (eq. 28). Returns ``(m, 3)`` [m]."""
     return anchors - r[None, :]
@@ -47,7 +41,7 @@ def cable_vectors(anchors: jax.Array, r: jax.Array) -> jax.Array:
 
 def cable_lengths(anchors: jax.Array, r: jax.Array) -> jax.Array:
     r"""Cable lengths ``|a_i - r|``, ``(m,)`` [m]. Gradient is finite (zero) on an anchor."""
-    return _safe_norm(cable_vectors(anchors, r))
+    return norm3(cable_vectors(anchors, r))
 
 
 def structure_matrix(anchors: jax.Array, r: jax.Array) -> jax.Array:
@@ -57,7 +51,7 @@ def structure_matrix(anchors: jax.Array, r: jax.Array) -> jax.Array:
     zero (and the caller flags the pose; see :mod:`jaxcable.limits`).
     """
     vec = cable_vectors(anchors, r)
-    length = _safe_norm(vec)
+    length = norm3(vec)
     safe = jnp.where(length > 0, length, 1.0)
     return (vec / safe[:, None]).T
 
@@ -76,7 +70,7 @@ def length_rates(anchors: jax.Array, r: jax.Array, v: jax.Array) -> jax.Array:
 def structure_matrix_rate(anchors: jax.Array, r: jax.Array, v: jax.Array) -> jax.Array:
     r"""Time derivative of ``S``: columns ``u'_i = -(I - u_i u_i^T) v / l_i``, ``(3, m)``."""
     vec = cable_vectors(anchors, r)
-    length = _safe_norm(vec)
+    length = norm3(vec)
     safe = jnp.where(length > 0, length, 1.0)
     u = vec / safe[:, None]
     udot = -(v[None, :] - (u @ v)[:, None] * u) / safe[:, None]
@@ -174,7 +168,7 @@ def direct_kinematics(
     dtype = anchors.dtype
     w = jnp.ones((m,), dtype) if taut is None else jnp.asarray(taut).astype(dtype)
     down = jnp.array([0.0, 0.0, -1.0], dtype) if gravity is None else gravity
-    down = down / _safe_norm(down)
+    down = down / norm3(down)
     if r0 is None:
         wsum = jnp.maximum(jnp.sum(w), 1.0)
         centre = jnp.sum(w[:, None] * anchors, axis=0) / wsum
@@ -182,7 +176,7 @@ def direct_kinematics(
 
     def step(r, _):
         vec = anchors - r[None, :]
-        dist = _safe_norm(vec)
+        dist = norm3(vec)
         safe = jnp.where(dist > 0, dist, 1.0)
         res = w * (dist - lengths)
         jac = -w[:, None] * vec / safe[:, None]  # d|a_i - r|/dr
