@@ -51,7 +51,7 @@ def _feas_rtol(dtype) -> float:
 def interval_from_rows(
     c0: Sequence[jax.Array],
     c1: Sequence[jax.Array],
-    scales: tuple[jax.Array, jax.Array] | None = None,
+    scales: Sequence[tuple[jax.Array, jax.Array] | None] | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     r"""The set ``{a : c0_j + c1_j a >= 0 for all rows j}``.
 
@@ -62,20 +62,21 @@ def interval_from_rows(
     Returns ``(lower, upper, nonempty)``: ``lower = max_{c1 > 0} (-c0/c1)``,
     ``upper = min_{c1 < 0} (-c0/c1)`` (infinite where no row bounds that side); rows with zero
     slope (to rounding, relative to the block) must hold to rounding. ``scales``, if given,
-    are bounds on ``|c0|`` and ``|c1|`` used for those rounding levels instead of the blocks'
-    maxima (cheaper where the caller knows them). Divisions are guarded (double where: finite
-    gradients).
+    holds per block bounds ``(max |c0|, max |c1|)`` used for those rounding levels instead of
+    the block's maxima (cheaper where the caller knows them), or None for a block to use its
+    maxima. Divisions are guarded (double where: finite gradients).
     """
     lowers, uppers, flats = [], [], []
-    for b0, b1 in zip(c0, c1, strict=True):
+    scales = [None] * len(c0) if scales is None else scales
+    for b0, b1, scale in zip(c0, c1, scales, strict=True):
         rtol = _feas_rtol(b0.dtype)
         # A slope at rounding level of the block's largest is a flat row: its "root" would be
         # noise over noise (rows that cancel exactly on paper keep ~1e-17 slopes once XLA
         # contracts them into FMAs), and a real root that far out (~1e13 times the block's
         # scale) is beyond any acceleration of interest.
         s0, s1 = (
-            scales
-            if scales is not None
+            scale
+            if scale is not None
             else (reduce_last(jnp.maximum, jnp.abs(b0)), reduce_last(jnp.maximum, jnp.abs(b1)))
         )
         zero = jnp.abs(b1) <= rtol * s1[..., None]
@@ -196,11 +197,12 @@ def limits_four(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Array, j
         own1 += [jnp.zeros_like(t0), q, -q]
     c0 = [combine(low0, up0).reshape(-1), jnp.stack(own0, axis=-1).reshape(-1)]
     c1 = [combine(low1, up1).reshape(-1), jnp.stack(own1, axis=-1).reshape(-1)]
-    # Bounds on |c0| and |c1| over all rows (rounding levels in interval_from_rows).
+    # Bounds on |c0| and |c1| over the eliminated rows (their rounding levels); the own rows,
+    # 4 per cable and exact as written, use their block's maxima.
     big = reduce_last(jnp.maximum, an)
     s0 = 2 * big * reduce_last(jnp.maximum, jnp.abs(jnp.concatenate([a0, b0], axis=-1)).reshape(-1))
     s1 = 2 * big * reduce_last(jnp.maximum, jnp.abs(jnp.concatenate([a1, b1], axis=-1)).reshape(-1))
-    lower, upper, ok = interval_from_rows(c0, c1, (s0, s1))
+    lower, upper, ok = interval_from_rows(c0, c1, [(s0, s1), None])
     feasible = ok & regular & p.valid
     nan = jnp.asarray(jnp.nan, dtype)
     return jnp.where(feasible, lower, nan), jnp.where(feasible, upper, nan), feasible
