@@ -1,42 +1,70 @@
 r"""Tiny fixed-size vector helpers written as elementwise chains.
 
-Under ``jax.vmap`` a 3-vector dot product written as ``a @ b`` becomes a batched
-``dot_general`` and ``jnp.max(x, axis=-1)`` over a short axis a row reduction; XLA:CPU runs
-both far slower than the same arithmetic spelled out component by component, which fuses into
-one elementwise loop over the batch (measured: the 3-live limit kernel ran ~2x faster). The
-loops below are over vector components and rows, never over samples.
+The limit kernels work in "scalar style": a 3-vector is a tuple of three scalars and per-cable
+data are tuples with one scalar per cable, unrolled in Python (loops over components and cables,
+never over samples). Under ``jax.vmap`` every scalar becomes one contiguous ``(N,)`` array and
+the whole kernel fuses into elementwise loops. Measured on XLA:CPU (3 live cables, 10^6
+samples): the same arithmetic on ``(k, 3)`` arrays with ``@``, ``jnp.cross``, stacks and
+``jnp.max(axis=-1)`` ran ~3x slower (strided access to ``(N, k, 3)`` intermediates).
+
+The ``*3`` functions are the same operations on arrays whose last axis has size 3.
 """
 
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
 
+Vec = tuple[jax.Array, jax.Array, jax.Array]
+
+
+def unstack3(x: jax.Array) -> Vec:
+    """An array with last axis 3 as a tuple of its components."""
+    return (x[..., 0], x[..., 1], x[..., 2])
+
+
+def vdot(a: Vec, b: Vec) -> jax.Array:
+    """Dot product of two tuple vectors."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def vcross(a: Vec, b: Vec) -> Vec:
+    """Cross product of two tuple vectors."""
+    return (
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    )
+
+
+def vnorm(a: Vec) -> jax.Array:
+    """Euclidean norm of a tuple vector with a finite gradient at zero (double where)."""
+    sq = vdot(a, a)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
 
 def dot3(a: jax.Array, b: jax.Array) -> jax.Array:
     """``sum(a * b, -1)`` for a last axis of size 3, unrolled."""
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+    return vdot(unstack3(a), unstack3(b))
 
 
 def cross3(a: jax.Array, b: jax.Array) -> jax.Array:
     """Cross product along the last axis, unrolled."""
-    return jnp.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    )
+    return jnp.stack(vcross(unstack3(a), unstack3(b)), axis=-1)
 
 
 def norm3(x: jax.Array) -> jax.Array:
     """Euclidean norm over a last axis of size 3 with a finite gradient at zero."""
-    sq = dot3(x, x)
-    pos = sq > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+    return vnorm(unstack3(x))
+
+
+def chain(op, xs: Sequence[jax.Array]) -> jax.Array:
+    """Reduce a list of arrays with the elementwise ``op``."""
+    return functools.reduce(op, xs)
 
 
 #: Longest axis reduced by an unrolled chain; longer ones use XLA's reduction (an unrolled chain
@@ -58,17 +86,18 @@ def reduce_last(op, x: jax.Array) -> jax.Array:
     n = x.shape[-1]
     if n > CHAIN_MAX:
         return _REDUCERS[op](x, axis=-1)
-    return functools.reduce(op, [x[..., i] for i in range(n)])
+    return chain(op, [x[..., i] for i in range(n)])
 
 
-def select_live(x: jax.Array, broken: jax.Array | None) -> jax.Array:
-    r"""Drop entry ``broken`` along axis 0 of ``x`` (``(m, ...)`` -> ``(m - 1, ...)``).
+def select_live(xs: Sequence, broken: jax.Array | None) -> list:
+    r"""Drop entry ``broken`` from a list of ``m`` per-cable pytrees (-> ``m - 1`` entries).
 
-    ``broken`` may be traced; entry ``j`` of the result is ``x[j + 1]`` if ``j >= broken``
-    else ``x[j]``, built from static slices and a select (no gather). None returns ``x``.
+    ``broken`` may be traced; entry ``j`` of the result is ``xs[j + 1]`` if ``j >= broken``
+    else ``xs[j]``, a select per leaf (no gather). None returns the list unchanged.
     """
     if broken is None:
-        return x
-    m = x.shape[0]
-    j = jnp.arange(m - 1).reshape((m - 1,) + (1,) * (x.ndim - 1))
-    return jnp.where(j >= broken, x[1:], x[:-1])
+        return list(xs)
+    return [
+        jax.tree_util.tree_map(lambda a, b, j=j: jnp.where(j >= broken, b, a), xs[j], xs[j + 1])
+        for j in range(len(xs) - 1)
+    ]

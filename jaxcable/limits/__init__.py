@@ -81,7 +81,11 @@ def _batched(robot, r, d, v, broken, *, actuator, method, iterations, shrink, in
     )
     if intact:
         return jax.vmap(lambda r_, d_, v_: kernel(robot, r_, d_, v_, None))(r, d, v)
-    return jax.vmap(lambda r_, d_, v_, b_: kernel(robot, r_, d_, v_, b_))(r, d, v, broken)
+    # A scalar broken index is shared by the batch (not broadcast): one select per cable.
+    b_axis = 0 if broken.ndim else None
+    return jax.vmap(
+        lambda r_, d_, v_, b_: kernel(robot, r_, d_, v_, b_), in_axes=(0, 0, 0, b_axis)
+    )(r, d, v, broken)
 
 
 def accel_limits(
@@ -167,7 +171,10 @@ def accel_limits(
         ) from err
     n = int(np.prod(batch))
     flat = [jnp.broadcast_to(x, batch + (3,)).reshape(n, 3) for x in (r, d, v)]
-    b = None if intact else jnp.broadcast_to(broken, batch).reshape(n)
+    if intact or broken.ndim == 0:
+        b = broken
+    else:
+        b = jnp.broadcast_to(broken, batch).reshape(n)
     out = _batched(
         robot, *flat, b,
         actuator=bool(actuator), method=method, iterations=int(iterations),

@@ -38,8 +38,8 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 
-from jaxcable._small import cross3, dot3, reduce_last
-from jaxcable.limits.problem import LineProblem
+from jaxcable._small import chain, cross3, dot3, reduce_last, vcross, vdot
+from jaxcable.limits.problem import LineProblem, stacked
 
 
 def _feas_rtol(dtype) -> float:
@@ -51,78 +51,86 @@ def _feas_rtol(dtype) -> float:
 def interval_from_rows(
     c0: Sequence[jax.Array],
     c1: Sequence[jax.Array],
-    scales: Sequence[tuple[jax.Array, jax.Array] | None] | None = None,
+    scales: tuple[jax.Array, jax.Array] | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     r"""The set ``{a : c0_j + c1_j a >= 0 for all rows j}``.
 
-    ``c0`` and ``c1`` are sequences of blocks of rows (rows along each block's last axis; a
-    block is not concatenated with the others: keeping blocks apart lets XLA fuse the whole
-    reduction into one elementwise loop, measured ~2x faster than concatenating first).
+    ``c0`` and ``c1`` are lists of rows: each entry a scalar (one row) or an array whose last
+    axis holds a block of rows. Scalar rows are reduced by elementwise chains (they fuse into
+    one loop under ``vmap``; see :mod:`jaxcable._small`), blocks by :func:`reduce_last`.
 
     Returns ``(lower, upper, nonempty)``: ``lower = max_{c1 > 0} (-c0/c1)``,
     ``upper = min_{c1 < 0} (-c0/c1)`` (infinite where no row bounds that side); rows with zero
-    slope (to rounding, relative to the block) must hold to rounding. ``scales``, if given,
-    holds per block bounds ``(max |c0|, max |c1|)`` used for those rounding levels instead of
-    the block's maxima (cheaper where the caller knows them), or None for a block to use its
-    maxima. Divisions are guarded (double where: finite gradients).
+    slope must hold. With ``scales = (s0, s1)``, bounds on ``|c0|`` and ``|c1|``, "zero" means
+    ``|c1| <= FEAS_RTOL s1`` and "hold" ``c0 >= -FEAS_RTOL s0``: for rows that cancel exactly on
+    paper but keep ~1e-17 slopes once XLA contracts them into FMAs (their "root" is noise over
+    noise; a real root that far out, ~1e13 times the scale, is beyond any acceleration of
+    interest). Divisions are guarded (double where: finite gradients).
     """
     lowers, uppers, flats = [], [], []
-    scales = [None] * len(c0) if scales is None else scales
-    for b0, b1, scale in zip(c0, c1, scales, strict=True):
+    for b0, b1 in zip(c0, c1, strict=True):
         rtol = _feas_rtol(b0.dtype)
-        # A slope at rounding level of the block's largest is a flat row: its "root" would be
-        # noise over noise (rows that cancel exactly on paper keep ~1e-17 slopes once XLA
-        # contracts them into FMAs), and a real root that far out (~1e13 times the block's
-        # scale) is beyond any acceleration of interest.
-        s0, s1 = (
-            scale
-            if scale is not None
-            else (reduce_last(jnp.maximum, jnp.abs(b0)), reduce_last(jnp.maximum, jnp.abs(b1)))
-        )
-        zero = jnp.abs(b1) <= rtol * s1[..., None]
+        zero = b1 == 0 if scales is None else jnp.abs(b1) <= rtol * scales[1]
+        hold = b0 >= 0 if scales is None else b0 >= -rtol * scales[0]
         pos = (b1 > 0) & ~zero
         neg = (b1 < 0) & ~zero
         root = -b0 / jnp.where(zero, 1.0, b1)
-        lowers.append(reduce_last(jnp.maximum, jnp.where(pos, root, -jnp.inf)))
-        uppers.append(reduce_last(jnp.minimum, jnp.where(neg, root, jnp.inf)))
-        c0_tol = rtol * s0[..., None]
-        flats.append(reduce_last(jnp.logical_and, jnp.where(zero, b0 >= -c0_tol, True)))
-    lower = functools.reduce(jnp.maximum, lowers)
-    upper = functools.reduce(jnp.minimum, uppers)
-    flat_ok = functools.reduce(jnp.logical_and, flats)
+        low = jnp.where(pos, root, -jnp.inf)
+        up = jnp.where(neg, root, jnp.inf)
+        flat = jnp.where(zero, hold, True)
+        if b0.ndim:
+            low, up = reduce_last(jnp.maximum, low), reduce_last(jnp.minimum, up)
+            flat = reduce_last(jnp.logical_and, flat)
+        lowers.append(low)
+        uppers.append(up)
+        flats.append(flat)
+    lower = chain(jnp.maximum, lowers)
+    upper = chain(jnp.minimum, uppers)
+    flat_ok = chain(jnp.logical_and, flats)
     scale = 1.0 + jnp.where(jnp.isfinite(lower), jnp.abs(lower), 0.0)
     scale = scale + jnp.where(jnp.isfinite(upper), jnp.abs(upper), 0.0)
     nonempty = flat_ok & (lower <= upper + _feas_rtol(lower.dtype) * scale)
     return lower, upper, nonempty
 
 
+def _finish(lower, upper, ok):
+    nan = jnp.asarray(jnp.nan, lower.dtype)
+    return jnp.where(ok, lower, nan), jnp.where(ok, upper, nan), ok
+
+
+def _torque_bounds(p: LineProblem, l: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Torque rows of cable ``l`` as tension bounds ``P_l + q_l a <= tau_l <= Q_l + q_l a``."""
+    big_p = (-p.c_max[l] - p.kappa[l]) / p.rho[l]
+    big_q = (-p.c_min[l] - p.kappa[l]) / p.rho[l]
+    return big_p, big_q, -p.e[l] / p.rho[l]
+
+
 def limits_three(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Array, jax.Array]:
     r"""Exact limits with exactly three live cables (closed form, see module docstring).
 
     Returns ``(a_min, a_max, feasible)`` with NaN limits where infeasible. Poses where the
-    three live cables are coplanar (``|det S| <= DET_TOL``) are infeasible.
+    three live cables are coplanar (``|det S| <= 1e3 eps``) are infeasible.
     """
-    u1, u2, u3 = p.u[0], p.u[1], p.u[2]
+    u1, u2, u3 = p.u
     # Rows of S^{-1} are the cofactor vectors over det S (cheaper than a 3x3 solve under vmap).
-    c23, c31, c12 = cross3(u2, u3), cross3(u3, u1), cross3(u1, u2)
-    det = dot3(u1, c23)
-    det_tol = 1e3 * float(jnp.finfo(det.dtype).eps)
-    regular = jnp.abs(det) > det_tol
-    inv = jnp.stack([c23, c31, c12]) / jnp.where(regular, det, 1.0)
-    t0 = -p.mass * dot3(inv, p.gravity)
-    t1 = p.mass * dot3(inv, p.d)
-    c0 = [t0 - p.tau_min, p.tau_max - t0]
-    c1 = [t1, -t1]
-    if actuator:
-        # c(a) = -rho (t0 + t1 a) - e a - kappa, rows c - c_min >= 0 and c_max - c >= 0.
-        ca0 = -p.rho * t0 - p.kappa
-        ca1 = -p.rho * t1 - p.e
-        c0 += [ca0 - p.c_min, p.c_max - ca0]
-        c1 += [ca1, -ca1]
+    cof = (vcross(u2, u3), vcross(u3, u1), vcross(u1, u2))
+    det = vdot(u1, cof[0])
+    regular = jnp.abs(det) > 1e3 * float(jnp.finfo(det.dtype).eps)
+    det = jnp.where(regular, det, 1.0)
+    c0, c1 = [], []
+    for l in range(3):
+        t0 = -p.mass * vdot(cof[l], p.gravity) / det
+        t1 = p.mass * vdot(cof[l], p.d) / det
+        c0 += [t0 - p.tau_min[l], p.tau_max[l] - t0]
+        c1 += [t1, -t1]
+        if actuator:
+            # c(a) = -rho (t0 + t1 a) - e a - kappa, rows c - c_min >= 0 and c_max - c >= 0.
+            ca0 = -p.rho[l] * t0 - p.kappa[l]
+            ca1 = -p.rho[l] * t1 - p.e[l]
+            c0 += [ca0 - p.c_min[l], p.c_max[l] - ca0]
+            c1 += [ca1, -ca1]
     lower, upper, ok = interval_from_rows(c0, c1)
-    ok = ok & regular & p.valid
-    nan = jnp.asarray(jnp.nan, lower.dtype)
-    return jnp.where(ok, lower, nan), jnp.where(ok, upper, nan), ok
+    return _finish(lower, upper, ok & regular & p.valid)
 
 
 def limits_four(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -135,77 +143,70 @@ def limits_four(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Array, j
     ``lambda n_l``: ``lo_l(a) <= t_l(a) + lambda n_l <= hi_l(a)`` (two rows each side with
     actuator dynamics, one without). Eliminating ``lambda`` (Fourier-Motzkin: every lower
     bound on ``lambda`` below every upper bound, multiplied through by ``|n_l| |n_l'|``)
-    leaves 64 (16 without torque rows) rows affine in ``a``: the exact interval.
+    leaves 48 (12 without torque rows) rows affine in ``a``, plus each cable's own box
+    ``lo_l <= hi_l``: the exact interval.
 
     Returns ``(a_min, a_max, feasible)``; NaN limits where infeasible or where the live cables
     do not span R^3.
     """
     u = p.u
-    dtype = u.dtype
-    u0, u1, u2, u3 = u[0], u[1], u[2], u[3]
-    c01, c12, c23 = cross3(u0, u1), cross3(u1, u2), cross3(u2, u3)
+    dtype = u[0][0].dtype
+    c01, c12, c23 = vcross(u[0], u[1]), vcross(u[1], u[2]), vcross(u[2], u[3])
     # n_l = (-1)^l det(S without column l), det(a, b, c) = a . (b x c).
-    n = jnp.stack([dot3(u1, c23), -dot3(u0, c23), dot3(u3, c01), -dot3(u0, c12)])
-    gram = jnp.sum(n * n)
+    n = (vdot(u[1], c23), -vdot(u[0], c23), vdot(u[3], c01), -vdot(u[0], c12))
+    gram = chain(jnp.add, [x * x for x in n])
     regular = gram > 1e3 * float(jnp.finfo(dtype).eps)
-    # (S S^T)^{-1} by the adjugate; S S^T = sum_l u_l u_l^T.
-    m_ = functools.reduce(jnp.add, [u[i][:, None] * u[i][None, :] for i in range(4)])
-    adj = jnp.stack([cross3(m_[1], m_[2]), cross3(m_[2], m_[0]), cross3(m_[0], m_[1])])
-    minv = adj / jnp.where(regular, gram, 1.0)
-    w0 = -p.mass * p.gravity
-    w1 = p.mass * p.d
-    t0 = dot3(u, dot3(minv, w0)[None, :])
-    t1 = dot3(u, dot3(minv, w1)[None, :])
-    # Rows  n_l lambda + (a0 + a1 a) >= 0  (A: tau_l above its lower bounds) and
-    #      -n_l lambda + (b0 + b1 a) >= 0  (B: tau_l below its upper bounds).
-    a0 = [t0 - p.tau_min]
-    a1 = [t1]
-    b0 = [p.tau_max - t0]
-    b1 = [-t1]
-    if actuator:
-        big_p = (-p.c_max - p.kappa) / p.rho
-        big_q = (-p.c_min - p.kappa) / p.rho
-        q = -p.e / p.rho
-        a0.append(t0 - big_p)
-        a1.append(t1 - q)
-        b0.append(big_q - t0)
-        b1.append(q - t1)
-    a0, a1, b0, b1 = (jnp.stack(x, axis=-1) for x in (a0, a1, b0, b1))  # (4, R)
-    # Sort each cable's rows into lower / upper bounds on lambda by the sign of n_l.
-    pos = (n >= 0)[:, None]
-    low0, low1 = jnp.where(pos, a0, b0), jnp.where(pos, a1, b1)
-    up0, up1 = jnp.where(pos, b0, a0), jnp.where(pos, b1, a1)
-    an = jnp.abs(n)
+    gram = jnp.where(regular, gram, 1.0)
+    # (S S^T)^{-1} = adj / det by cofactors; S S^T = sum_l u_l u_l^T (rows mm[0..2]).
+    mm = tuple(tuple(chain(jnp.add, [x[i] * x[j] for x in u]) for j in range(3)) for i in range(3))
+    minv = (vcross(mm[1], mm[2]), vcross(mm[2], mm[0]), vcross(mm[0], mm[1]))
+    z0 = tuple(-p.mass * vdot(row, p.gravity) / gram for row in minv)
+    z1 = tuple(p.mass * vdot(row, p.d) / gram for row in minv)
+    t0 = [vdot(x, z0) for x in u]
+    t1 = [vdot(x, z1) for x in u]
 
-    # Lower bounds |n_l| lambda + f_low(l) >= 0, upper bounds -|n_l'| lambda + f_up(l') >= 0;
-    # eliminating lambda: |n_l'| f_low(l) + |n_l| f_up(l') >= 0 for all l != l' (indices
-    # l, l', row of l, row of l'). A cable with n_l = 0 thus gets f >= 0 through its partners.
-    pairs = list(itertools.permutations(range(4), 2))  # static: slices, not gathers
-
-    def combine(low, up):
-        return jnp.stack(
-            [an[j] * low[i][:, None] + an[i] * up[j][None, :] for i, j in pairs]
-        )  # (12, R, R)
-
-    # For l = l' the combination is the cable's own box lo_l <= hi_l, written directly: the
-    # t_l terms cancel exactly, and left to the compiler (FMA contraction) the cancellation
-    # leaves ~1e-17 slopes that corrupted reverse-mode gradients under jit.
-    own0 = [p.tau_max - p.tau_min]
-    own1 = [jnp.zeros_like(t0)]
-    if actuator:
-        own0 += [big_q - big_p, big_q - p.tau_min, p.tau_max - big_p]
-        own1 += [jnp.zeros_like(t0), q, -q]
-    c0 = [combine(low0, up0).reshape(-1), jnp.stack(own0, axis=-1).reshape(-1)]
-    c1 = [combine(low1, up1).reshape(-1), jnp.stack(own1, axis=-1).reshape(-1)]
-    # Bounds on |c0| and |c1| over the eliminated rows (their rounding levels); the own rows,
-    # 4 per cable and exact as written, use their block's maxima.
-    big = reduce_last(jnp.maximum, an)
-    s0 = 2 * big * reduce_last(jnp.maximum, jnp.abs(jnp.concatenate([a0, b0], axis=-1)).reshape(-1))
-    s1 = 2 * big * reduce_last(jnp.maximum, jnp.abs(jnp.concatenate([a1, b1], axis=-1)).reshape(-1))
-    lower, upper, ok = interval_from_rows(c0, c1, [(s0, s1), None])
-    feasible = ok & regular & p.valid
-    nan = jnp.asarray(jnp.nan, dtype)
-    return jnp.where(feasible, lower, nan), jnp.where(feasible, upper, nan), feasible
+    # Per cable, rows  n_l lambda + (a0 + a1 a) >= 0  (A: tau_l above its lower bounds) and
+    # -n_l lambda + (b0 + b1 a) >= 0  (B: tau_l below its upper bounds), sorted by the sign of
+    # n_l into lower (low) and upper (up) bounds on lambda; own rows: the cable's box.
+    low, up, own = [], [], []
+    for l in range(4):
+        a_rows = [(t0[l] - p.tau_min[l], t1[l])]
+        b_rows = [(p.tau_max[l] - t0[l], -t1[l])]
+        own.append((p.tau_max[l] - p.tau_min[l], jnp.zeros_like(t1[l])))
+        if actuator:
+            big_p, big_q, q = _torque_bounds(p, l)
+            a_rows.append((t0[l] - big_p, t1[l] - q))
+            b_rows.append((big_q - t0[l], q - t1[l]))
+            # Written directly: left as combinations the t_l terms would cancel only to
+            # rounding (FMA contraction), and that corrupted reverse-mode gradients under jit.
+            own += [
+                (big_q - big_p, jnp.zeros_like(q)),
+                (big_q - p.tau_min[l], q),
+                (p.tau_max[l] - big_p, -q),
+            ]
+        pos = n[l] >= 0
+        pick = jax.tree_util.tree_map
+        low.append(pick(lambda x, y, pos=pos: jnp.where(pos, x, y), a_rows, b_rows))
+        up.append(pick(lambda x, y, pos=pos: jnp.where(pos, y, x), a_rows, b_rows))
+    an = [jnp.abs(x) for x in n]
+    # Eliminating lambda: |n_l'| f_low(l) + |n_l| f_up(l') >= 0 for all l != l' (a cable with
+    # n_l = 0 thus gets f >= 0 through its partners).
+    rows = [
+        (an[j] * f[0] + an[i] * g[0], an[j] * f[1] + an[i] * g[1])
+        for i, j in itertools.permutations(range(4), 2)
+        for f in low[i]
+        for g in up[j]
+    ]
+    rows += own
+    c0, c1 = [x[0] for x in rows], [x[1] for x in rows]
+    # Bounds on |c0| and |c1| (rounding levels in interval_from_rows).
+    big = chain(jnp.maximum, an)
+    s0 = 2 * big * chain(jnp.maximum, [jnp.abs(f[0]) for rs in low + up for f in rs])
+    s1 = 2 * big * chain(jnp.maximum, [jnp.abs(f[1]) for rs in low + up for f in rs])
+    s0 = jnp.maximum(s0, chain(jnp.maximum, [jnp.abs(x[0]) for x in own]))
+    s1 = jnp.maximum(s1, chain(jnp.maximum, [jnp.abs(x[1]) for x in own]))
+    lower, upper, ok = interval_from_rows(c0, c1, (s0, s1))
+    return _finish(lower, upper, ok & regular & p.valid)
 
 
 def _pairs(k: int) -> tuple[jax.Array, jax.Array]:
@@ -267,6 +268,7 @@ def limits_zonotope(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Arra
     Returns ``(a_min, a_max, feasible)`` with NaN limits where infeasible. Poses where the live
     cables do not span R^3 are infeasible.
     """
+    p = stacked(p)  # the general solver works on arrays
     u = p.u
     k = u.shape[0]
     dtype = u.dtype
@@ -296,6 +298,4 @@ def limits_zonotope(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Arra
     c0 = [(support(hi0, lo0) - np0[None, :]).reshape(-1), (hi0 - lo0).reshape(-1)]
     c1 = [(support(hi1, lo1) - np1[None, :]).reshape(-1), (hi1 - lo1).reshape(-1)]
     lower, upper, ok = interval_from_rows(c0, c1)
-    feasible = ok & spans & p.valid
-    nan = jnp.asarray(jnp.nan, dtype)
-    return jnp.where(feasible, lower, nan), jnp.where(feasible, upper, nan), feasible
+    return _finish(lower, upper, ok & spans & p.valid)

@@ -24,8 +24,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxcable.limits.exact import limits_three, limits_zonotope
-from jaxcable.limits.problem import LineProblem
+from jaxcable.limits.exact import limits_four, limits_three, limits_zonotope
+from jaxcable.limits.problem import LineProblem, stacked
 
 #: Defaults of the iterative method (our choice: the paper gives none).
 DEFAULT_ITERATIONS = 40
@@ -64,9 +64,10 @@ def limits_iterative(
 
     Returns ``(a_min, a_max, feasible)``; NaN limits where infeasible.
     """
-    k = p.u.shape[0]
-    solver = limits_three if k == 3 else limits_zonotope
+    k = len(p.u)
+    solver = {3: limits_three, 4: limits_four}.get(k, limits_zonotope)
     a0_min, a0_max, ok0 = solver(p, actuator=False)
+    p = stacked(p)
     a0_min = jnp.where(ok0, a0_min, 0.0)
     a0_max = jnp.where(ok0, a0_max, 0.0)
     ref = 0.5 * (a0_min + a0_max)

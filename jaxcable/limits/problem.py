@@ -26,32 +26,48 @@ solvers of :mod:`jaxcable.limits.exact` possible.
 
 from __future__ import annotations
 
-from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from jaxcable._small import dot3, norm3, reduce_last, select_live
-from jaxcable.kinematics import cable_vectors
+from jaxcable._small import Vec, chain, select_live, unstack3, vdot, vnorm
 from jaxcable.robot import CableRobot
 
 
 class LineProblem(NamedTuple):
-    r"""Data of the LP for one sample, restricted to the ``k`` live cables."""
+    r"""Data of the LP for one sample, restricted to the ``k`` live cables.
 
-    u: jax.Array  # (k, 3) live unit vectors u_l (the live columns of S, as rows)
-    d: jax.Array  # (3,) unit direction
+    Scalar style (see :mod:`jaxcable._small`): vectors are tuples of 3 scalars and per-cable
+    fields tuples of ``k`` scalars. :func:`stacked` gives the same data as arrays.
+    """
+
+    u: tuple  # k live unit vectors u_l (the live columns of S), each a Vec
+    d: Vec  # unit direction
     mass: jax.Array  # ()
-    gravity: jax.Array  # (3,)
-    tau_min: jax.Array  # (k,)
-    tau_max: jax.Array  # (k,)
-    rho: jax.Array  # (k,)
-    e: jax.Array  # (k,) torque per unit acceleration along d, divided as above
-    kappa: jax.Array  # (k,) velocity-dependent torque terms
-    c_min: jax.Array  # (k,)
-    c_max: jax.Array  # (k,)
+    gravity: Vec
+    tau_min: tuple  # k scalars each, from here on
+    tau_max: tuple
+    rho: tuple
+    e: tuple  # torque per unit acceleration along d (see module docstring)
+    kappa: tuple  # velocity-dependent torque terms
+    c_min: tuple
+    c_max: tuple
     valid: jax.Array  # () bool: pose and input are usable (see build_problem)
+
+
+def stacked(p: LineProblem) -> LineProblem:
+    r"""The same problem with array fields: ``u (k, 3)``, ``d``/``gravity (3,)``, the
+    per-cable fields ``(k,)`` (for the general solvers, which work on arrays)."""
+    return p._replace(
+        u=jnp.stack([jnp.stack(x) for x in p.u]),
+        d=jnp.stack(p.d),
+        gravity=jnp.stack(p.gravity),
+        **{
+            f: jnp.stack(getattr(p, f))
+            for f in ("tau_min", "tau_max", "rho", "e", "kappa", "c_min", "c_max")
+        },
+    )
 
 
 def build_problem(
@@ -64,38 +80,49 @@ def build_problem(
     such samples come back infeasible with NaN limits, never as an exception.
     """
     m = robot.n_cables
-    vec = select_live(cable_vectors(robot.anchors, r), broken)
-    length = norm3(vec)
-    dtype = vec.dtype
+    dtype = r.dtype
     tiny = jnp.finfo(dtype).tiny ** 0.5
-    on_anchor = length <= tiny
-    safe_len = jnp.where(on_anchor, 1.0, length)
-    u = vec / safe_len[:, None]
-    dnorm = norm3(d)
-    valid = (dnorm > tiny) & ~reduce_last(jnp.logical_or, on_anchor)
+    rv, vv = unstack3(r), unstack3(v)
+    dv = unstack3(d)
+    dnorm = vnorm(dv)
+    dsafe = jnp.where(dnorm > tiny, dnorm, 1.0)
+    dv = tuple(x / dsafe for x in dv)
+    v2 = vdot(vv, vv)
+
+    cables = []
+    for i in range(m):
+        vec = tuple(robot.anchors[i, c] - rv[c] for c in range(3))  # eq. 28
+        length = vnorm(vec)
+        on_anchor = length <= tiny
+        safe_len = jnp.where(on_anchor, 1.0, length)
+        u = tuple(x / safe_len for x in vec)  # eq. 1
+        rho = robot.rho[i]
+        k_inertia = robot.jm[i] / rho
+        uv = vdot(u, vv)
+        # u'_i . v = -(|v|^2 - (u_i . v)^2) / l_i (eq. 13 with u' = -(I - u u^T) v / l).
+        udot_v = -(v2 - uv * uv) / safe_len
+        kappa = k_inertia * udot_v + robot.b[i] / rho * uv
+        e = k_inertia * vdot(u, dv)
+        params = tuple(getattr(robot, f)[i] for f in ("tau_min", "tau_max", "c_min", "c_max"))
+        cables.append((u, rho, e, kappa, params, on_anchor))
+    live = select_live(cables, broken)
+    u, rho, e, kappa, params, on_anchor = (tuple(c[j] for c in live) for j in range(6))
+    tau_min, tau_max, c_min, c_max = (tuple(x[j] for x in params) for j in range(4))
+
+    valid = (dnorm > tiny) & ~chain(jnp.logical_or, on_anchor)
     if broken is not None:
         valid = valid & (broken >= 0) & (broken < m)
-    d = d / jnp.where(dnorm > tiny, dnorm, 1.0)
-
-    live = partial(select_live, broken=broken)
-    rho = live(robot.rho)
-    k_inertia = live(robot.jm) / rho
-    ud = dot3(u, d)
-    uv = dot3(u, v)
-    # u'_l . v = -(|v|^2 - (u_l . v)^2) / l_l (eq. 13 with u' = -(I - u u^T) v / l).
-    udot_v = -(dot3(v, v) - uv * uv) / safe_len
-    kappa = k_inertia * udot_v + live(robot.b) / rho * uv
     return LineProblem(
         u=u,
-        d=d,
+        d=dv,
         mass=robot.mass,
-        gravity=robot.gravity,
-        tau_min=live(robot.tau_min),
-        tau_max=live(robot.tau_max),
+        gravity=unstack3(robot.gravity),
+        tau_min=tau_min,
+        tau_max=tau_max,
         rho=rho,
-        e=k_inertia * ud,
+        e=e,
         kappa=kappa,
-        c_min=live(robot.c_min),
-        c_max=live(robot.c_max),
+        c_min=c_min,
+        c_max=c_max,
         valid=valid,
     )
