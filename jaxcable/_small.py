@@ -12,7 +12,6 @@ The ``*3`` functions are the same operations on arrays whose last axis has size 
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 
 import jax
@@ -63,8 +62,12 @@ def norm3(x: jax.Array) -> jax.Array:
 
 
 def chain(op, xs: Sequence[jax.Array]) -> jax.Array:
-    """Reduce a list of arrays with the elementwise ``op``."""
-    return functools.reduce(op, xs)
+    """Reduce a list of arrays with the elementwise ``op``, pairwise (a balanced tree: depth
+    log2(n); a linear chain of 64 rows made XLA compile the gradient ~10x slower)."""
+    xs = list(xs)
+    while len(xs) > 1:
+        xs = [op(xs[i], xs[i + 1]) if i + 1 < len(xs) else xs[i] for i in range(0, len(xs), 2)]
+    return xs[0]
 
 
 #: Longest axis reduced by an unrolled chain; longer ones use XLA's reduction (an unrolled chain

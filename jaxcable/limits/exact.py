@@ -48,6 +48,63 @@ def _feas_rtol(dtype) -> float:
     return 256 * float(jnp.finfo(dtype).eps)
 
 
+def _row_masks(b0, b1, scales):
+    rtol = _feas_rtol(b0.dtype)
+    zero = b1 == 0 if scales is None else jnp.abs(b1) <= rtol * scales[1]
+    hold = b0 >= 0 if scales is None else b0 >= -rtol * scales[0]
+    root = -b0 / jnp.where(zero, 1.0, b1)
+    return (b1 > 0) & ~zero, (b1 < 0) & ~zero, zero, hold, root
+
+
+@jax.custom_jvp
+def _bounds(c0, c1, scales):
+    """``(lower, upper, flat_ok)`` of :func:`interval_from_rows` (``flat_ok`` as 0/1 float)."""
+    lowers, uppers, flats = [], [], []
+    for b0, b1 in zip(c0, c1, strict=True):
+        pos, neg, zero, hold, root = _row_masks(b0, b1, scales)
+        low = jnp.where(pos, root, -jnp.inf)
+        up = jnp.where(neg, root, jnp.inf)
+        flat = jnp.where(zero, hold, True)
+        if b0.ndim:
+            low, up = reduce_last(jnp.maximum, low), reduce_last(jnp.minimum, up)
+            flat = reduce_last(jnp.logical_and, flat)
+        lowers.append(low)
+        uppers.append(up)
+        flats.append(flat)
+    flat_ok = chain(jnp.logical_and, flats)
+    return chain(jnp.maximum, lowers), chain(jnp.minimum, uppers), flat_ok.astype(b0.dtype)
+
+
+@_bounds.defjvp
+def _bounds_jvp(primals, tangents):
+    r"""Only the active row's root moves: ``d(-c0/c1) = (-dc0 c1 + c0 dc1) / c1^2`` there.
+
+    The rows are stacked here, in the derivative only: differentiating the unrolled scalar
+    chains instead made XLA:CPU take ~45 s to compile the gradient of the 4-live kernel.
+    """
+    c0, c1, scales = primals
+    dc0, dc1, _ = tangents
+    out = _bounds(c0, c1, scales)
+
+    def flat(rows):
+        return jnp.concatenate([jnp.reshape(x, (-1,)) for x in rows])
+
+    b0, b1, t0, t1 = flat(c0), flat(c1), flat(dc0), flat(dc1)
+    pos, neg, zero, _, root = _row_masks(b0, b1, scales)
+    safe = jnp.where(zero, 1.0, b1)
+    droot = (-t0 * safe + b0 * t1) / (safe * safe)
+
+    def active(mask, values, lowest):
+        i = (
+            jnp.argmax(jnp.where(mask, values, -jnp.inf))
+            if not lowest
+            else jnp.argmin(jnp.where(mask, values, jnp.inf))
+        )
+        return jnp.where(jnp.any(mask), droot[i], 0.0)
+
+    return out, (active(pos, root, False), active(neg, root, True), jnp.zeros_like(out[2]))
+
+
 def interval_from_rows(
     c0: Sequence[jax.Array],
     c1: Sequence[jax.Array],
@@ -65,31 +122,13 @@ def interval_from_rows(
     ``|c1| <= FEAS_RTOL s1`` and "hold" ``c0 >= -FEAS_RTOL s0``: for rows that cancel exactly on
     paper but keep ~1e-17 slopes once XLA contracts them into FMAs (their "root" is noise over
     noise; a real root that far out, ~1e13 times the scale, is beyond any acceleration of
-    interest). Divisions are guarded (double where: finite gradients).
+    interest). The derivative is that of the active row's root (custom JVP; exact away from
+    active-set changes). Divisions are guarded (finite gradients).
     """
-    lowers, uppers, flats = [], [], []
-    for b0, b1 in zip(c0, c1, strict=True):
-        rtol = _feas_rtol(b0.dtype)
-        zero = b1 == 0 if scales is None else jnp.abs(b1) <= rtol * scales[1]
-        hold = b0 >= 0 if scales is None else b0 >= -rtol * scales[0]
-        pos = (b1 > 0) & ~zero
-        neg = (b1 < 0) & ~zero
-        root = -b0 / jnp.where(zero, 1.0, b1)
-        low = jnp.where(pos, root, -jnp.inf)
-        up = jnp.where(neg, root, jnp.inf)
-        flat = jnp.where(zero, hold, True)
-        if b0.ndim:
-            low, up = reduce_last(jnp.maximum, low), reduce_last(jnp.minimum, up)
-            flat = reduce_last(jnp.logical_and, flat)
-        lowers.append(low)
-        uppers.append(up)
-        flats.append(flat)
-    lower = chain(jnp.maximum, lowers)
-    upper = chain(jnp.minimum, uppers)
-    flat_ok = chain(jnp.logical_and, flats)
+    lower, upper, flat_ok = _bounds(list(c0), list(c1), scales)
     scale = 1.0 + jnp.where(jnp.isfinite(lower), jnp.abs(lower), 0.0)
     scale = scale + jnp.where(jnp.isfinite(upper), jnp.abs(upper), 0.0)
-    nonempty = flat_ok & (lower <= upper + _feas_rtol(lower.dtype) * scale)
+    nonempty = (flat_ok > 0) & (lower <= upper + _feas_rtol(lower.dtype) * scale)
     return lower, upper, nonempty
 
 
