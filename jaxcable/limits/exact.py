@@ -61,10 +61,15 @@ def _bounds(c0, c1, scales):
     """``(lower, upper, flat_ok)`` of :func:`interval_from_rows` (``flat_ok`` as 0/1 float)."""
     lowers, uppers, flats = [], [], []
     for b0, b1 in zip(c0, c1, strict=True):
-        pos, neg, zero, hold, root = _row_masks(b0, b1, scales)
-        low = jnp.where(pos, root, -jnp.inf)
-        up = jnp.where(neg, root, jnp.inf)
-        flat = jnp.where(zero, hold, True)
+        rtol = _feas_rtol(b0.dtype)
+        zero = b1 == 0 if scales is None else jnp.abs(b1) <= rtol * scales[1]
+        hold = b0 >= 0 if scales is None else b0 >= -rtol * scales[0]
+        # Unguarded division: a zero slope's inf/nan is masked out below, and this primal is
+        # never differentiated (the custom JVP recomputes a guarded root).
+        root = -b0 / b1
+        low = jnp.where((b1 > 0) & ~zero, root, -jnp.inf)
+        up = jnp.where((b1 < 0) & ~zero, root, jnp.inf)
+        flat = hold | ~zero
         if b0.ndim:
             low, up = reduce_last(jnp.maximum, low), reduce_last(jnp.minimum, up)
             flat = reduce_last(jnp.logical_and, flat)
