@@ -1,10 +1,12 @@
 r"""Exact solvers for the acceleration-limit LP (eqs. 20-22), one sample each.
 
-Both return the LP optimum, not an iterative approximation:
+All three return the LP optimum, not an iterative approximation:
 
 * :func:`limits_three` (3 live cables). The equality ``S tau = m (a d - g)`` pins
   ``tau(a) = t_0 + t_1 a`` with ``t_0 = -m S^{-1} g``, ``t_1 = m S^{-1} d``, so every tension
   and torque row is affine in ``a`` and the limits are the interval where all rows hold.
+* :func:`limits_four` (4 live cables): Fourier-Motzkin elimination on the one-dimensional
+  null space of ``S`` (its docstring has the maths).
 * :func:`limits_zonotope` (any ``k >= 3`` live cables). For fixed ``a`` the admissible tensions
   form a box ``[lo(a), hi(a)]`` (see :mod:`jaxcable.limits.problem`), and ``a`` is feasible iff
   ``p(a) = m (a d - g)`` lies in the zonotope ``S [lo(a), hi(a)]`` (the tension-to-force map of
