@@ -89,39 +89,45 @@ def build_problem(
     dv = tuple(x / dsafe for x in dv)
     v2 = vdot(vv, vv)
 
-    cables = []
-    for i in range(m):
-        vec = tuple(robot.anchors[i, c] - rv[c] for c in range(3))  # eq. 28
+    # Select the live cables' data first (robot-level: with a scalar ``broken`` this is done
+    # once per batch, not per sample), then compute only for them.
+    fields = ("tau_min", "tau_max", "rho", "jm", "b", "c_min", "c_max")
+    per_cable = [
+        (tuple(robot.anchors[i, c] for c in range(3)), {f: getattr(robot, f)[i] for f in fields})
+        for i in range(m)
+    ]
+    live = select_live(per_cable, broken)
+    u, e, kappa, on_anchor = [], [], [], []
+    for anchor, par in live:
+        vec = tuple(anchor[c] - rv[c] for c in range(3))  # eq. 28
         length = vnorm(vec)
-        on_anchor = length <= tiny
-        safe_len = jnp.where(on_anchor, 1.0, length)
-        u = tuple(x / safe_len for x in vec)  # eq. 1
-        rho = robot.rho[i]
-        k_inertia = robot.jm[i] / rho
-        uv = vdot(u, vv)
-        # u'_i . v = -(|v|^2 - (u_i . v)^2) / l_i (eq. 13 with u' = -(I - u u^T) v / l).
+        on_anchor.append(length <= tiny)
+        safe_len = jnp.where(on_anchor[-1], 1.0, length)
+        ul = tuple(x / safe_len for x in vec)  # eq. 1
+        k_inertia = par["jm"] / par["rho"]
+        uv = vdot(ul, vv)
+        # u'_l . v = -(|v|^2 - (u_l . v)^2) / l_l (eq. 13 with u' = -(I - u u^T) v / l).
         udot_v = -(v2 - uv * uv) / safe_len
-        kappa = k_inertia * udot_v + robot.b[i] / rho * uv
-        e = k_inertia * vdot(u, dv)
-        params = tuple(getattr(robot, f)[i] for f in ("tau_min", "tau_max", "c_min", "c_max"))
-        cables.append((u, rho, e, kappa, params, on_anchor))
-    live = select_live(cables, broken)
-    u, rho, e, kappa, params, on_anchor = (tuple(c[j] for c in live) for j in range(6))
-    tau_min, tau_max, c_min, c_max = (tuple(x[j] for x in params) for j in range(4))
+        kappa.append(k_inertia * udot_v + par["b"] / par["rho"] * uv)
+        e.append(k_inertia * vdot(ul, dv))
+        u.append(ul)
+    tau_min, tau_max, rho, c_min, c_max = (
+        tuple(par[f] for _, par in live) for f in ("tau_min", "tau_max", "rho", "c_min", "c_max")
+    )
 
     valid = (dnorm > tiny) & ~chain(jnp.logical_or, on_anchor)
     if broken is not None:
         valid = valid & (broken >= 0) & (broken < m)
     return LineProblem(
-        u=u,
+        u=tuple(u),
         d=dv,
         mass=robot.mass,
         gravity=unstack3(robot.gravity),
         tau_min=tau_min,
         tau_max=tau_max,
         rho=rho,
-        e=e,
-        kappa=kappa,
+        e=tuple(e),
+        kappa=tuple(kappa),
         c_min=c_min,
         c_max=c_max,
         valid=valid,
