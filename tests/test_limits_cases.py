@@ -170,3 +170,16 @@ def test_batch_shapes_broadcast(paper):
     assert lim.a_max.shape == (4, 5)
     one = jc.accel_limits(paper, r[1, 3], SP, broken=3)
     np.testing.assert_allclose(lim.a_max[1, 3], one.a_max, equal_nan=True)
+
+
+def test_row_flat_on_paper_stays_flat_under_jit():
+    # Found by hypothesis: at r = (0, 1.5, 0) with cable 1 broken and d = x, one tension does
+    # not depend on a (slope exactly 0 on paper, ~1e-17 after FMA contraction under jit, with
+    # XLA recomputing it with different signs in two fusions). HiGHS: [6.8273752, 7.9282645].
+    robot = jc.paper_robot(rho=0.03125, c_min=-1.0, tau_max=21.0)
+    r, d = np.array([0.0, 1.5, 0.0]), np.array([1.0, 0.0, 0.0])
+    for method in ("exact", "zonotope"):
+        lim = jc.accel_limits(robot, r, d, broken=0, actuator=False, method=method)
+        np.testing.assert_allclose(
+            [lim.a_min, lim.a_max], [6.8273752044721805, 7.92826451300234], rtol=1e-12
+        )

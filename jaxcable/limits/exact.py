@@ -50,11 +50,14 @@ def _feas_rtol(dtype) -> float:
     return 256 * float(jnp.finfo(dtype).eps)
 
 
-def _row_masks(b0, b1, scales):
+def _row_masks(b0, b1, scales, guard: bool = True):
+    """Per row: (bounds below, bounds above, flat, holds, root) with the tolerance rule of
+    :func:`interval_from_rows`. ``guard=False`` skips the zero-slope guard of the division
+    (the primal pass: inf/nan there is masked out and never differentiated)."""
     rtol = _feas_rtol(b0.dtype)
     zero = b1 == 0 if scales is None else jnp.abs(b1) <= rtol * scales[1]
     hold = b0 >= 0 if scales is None else b0 >= -rtol * scales[0]
-    root = -b0 / jnp.where(zero, 1.0, b1)
+    root = -b0 / (jnp.where(zero, 1.0, b1) if guard else b1)
     return (b1 > 0) & ~zero, (b1 < 0) & ~zero, zero, hold, root
 
 
@@ -63,14 +66,9 @@ def _bounds(c0, c1, scales):
     """``(lower, upper, flat_ok)`` of :func:`interval_from_rows` (``flat_ok`` as 0/1 float)."""
     lowers, uppers, flats = [], [], []
     for b0, b1 in zip(c0, c1, strict=True):
-        rtol = _feas_rtol(b0.dtype)
-        zero = b1 == 0 if scales is None else jnp.abs(b1) <= rtol * scales[1]
-        hold = b0 >= 0 if scales is None else b0 >= -rtol * scales[0]
-        # Unguarded division: a zero slope's inf/nan is masked out below, and this primal is
-        # never differentiated (the custom JVP recomputes a guarded root).
-        root = -b0 / b1
-        low = jnp.where((b1 > 0) & ~zero, root, -jnp.inf)
-        up = jnp.where((b1 < 0) & ~zero, root, jnp.inf)
+        pos, neg, zero, hold, root = _row_masks(b0, b1, scales, guard=False)
+        low = jnp.where(pos, root, -jnp.inf)
+        up = jnp.where(neg, root, jnp.inf)
         flat = hold | ~zero
         if b0.ndim:
             low, up = reduce_last(jnp.maximum, low), reduce_last(jnp.minimum, up)
@@ -125,13 +123,22 @@ def interval_from_rows(
 
     Returns ``(lower, upper, nonempty)``: ``lower = max_{c1 > 0} (-c0/c1)``,
     ``upper = min_{c1 < 0} (-c0/c1)`` (infinite where no row bounds that side); rows with zero
-    slope must hold. With ``scales = (s0, s1)``, bounds on ``|c0|`` and ``|c1|``, "zero" means
-    ``|c1| <= FEAS_RTOL s1`` and "hold" ``c0 >= -FEAS_RTOL s0``: for rows that cancel exactly on
-    paper but keep ~1e-17 slopes once XLA contracts them into FMAs (their "root" is noise over
-    noise; a real root that far out, ~1e13 times the scale, is beyond any acceleration of
-    interest). The derivative is that of the active row's root (custom JVP; exact away from
-    active-set changes). Divisions are guarded (finite gradients).
+    slope must hold. Both are judged at rounding level: with ``scales = (s0, s1)``, bounds on
+    ``|c0|`` and ``|c1|`` (default: the rows' maxima), "zero slope" means
+    ``|c1| <= FEAS_RTOL s1`` and "hold" ``c0 >= -FEAS_RTOL s0``. Rows that are flat on paper
+    keep ~1e-17 slopes once XLA contracts them into FMAs, and XLA may recompute such a value in
+    two fusions with different signs (seen: a row counted as a lower bound with the root of an
+    upper one); their "root" is noise over noise, and a real root that far out (~1e13 times the
+    scale) is beyond any acceleration of interest. The derivative is that of the active row's
+    root (custom JVP; exact away from active-set changes). Divisions are guarded (finite
+    gradients).
     """
+    if scales is None:
+        scales = tuple(
+            chain(jnp.maximum, [reduce_last(jnp.maximum, jnp.abs(x)) if x.ndim else jnp.abs(x)
+                                for x in rows])
+            for rows in (c0, c1)
+        )  # fmt: skip
     lower, upper, flat_ok = _bounds(list(c0), list(c1), scales)
     scale = 1.0 + jnp.where(jnp.isfinite(lower), jnp.abs(lower), 0.0)
     scale = scale + jnp.where(jnp.isfinite(upper), jnp.abs(upper), 0.0)
