@@ -4,6 +4,10 @@ Subcommands:
 
 * ``jaxcable limits``: acceleration limits along a straight line towards a safe pose, with and
   without actuator dynamics and by the paper's iterative method, printed as a table.
+* ``jaxcable sweep CONFIG --out STORE``: a sweep file (``docs/sweeps.md``) into a resumable
+  Zarr store, chunk by chunk with a progress bar.
+* ``jaxcable plot STORE --out FILE.png``: heat maps (Figs. 5-6) or lines (Fig. 7) of a store.
+* ``jaxcable figures``: regenerate ``figures/*.png`` and the README's paper comparison.
 
 User-facing cable numbers are 1-based as in the paper ("cable 3"); the library is 0-based.
 """
@@ -59,13 +63,210 @@ def _parser() -> argparse.ArgumentParser:
     lim.add_argument(
         "--speed", type=float, default=0.0, help="speed towards the SP [m/s] (default 0)"
     )
+
+    sw = sub.add_parser(
+        "sweep",
+        help="evaluate a sweep file into a resumable Zarr store",
+        description=(
+            "Evaluate the acceleration limits of a sweep file (docs/sweeps.md) into an xarray "
+            "Zarr store, chunk by chunk. Interrupted, the same command resumes at the first "
+            "missing chunk; a store of a different sweep is never overwritten silently."
+        ),
+    )
+    sw.add_argument("config", metavar="CONFIG", help="sweep TOML file (see sweeps/)")
+    sw.add_argument("--out", required=True, metavar="STORE", help="output Zarr store (directory)")
+    sw.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+        help="override a sweep-file value (TOML syntax), e.g. --set grid.x.num=2401; repeatable",
+    )  # fmt: skip
+    sw.add_argument(
+        "--chunk-items", type=int, default=None, metavar="N",
+        help="limit pairs per chunk (bounds memory; default from the file or 1048576)",
+    )  # fmt: skip
+    sw.add_argument("--overwrite", action="store_true", help="replace a store of another sweep")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    pl = sub.add_parser(
+        "plot",
+        help="draw a sweep store (maps or lines) into an image",
+        description=(
+            "Heat maps in the style of Figs. 5-6 (grid sweeps) or lines in the style of Fig. 7 "
+            "(lines sweeps). Dimensions other than x, y (or direction, distance) and actuator "
+            "need one value each: --sel NAME=VALUE (nearest coordinate)."
+        ),
+    )
+    pl.add_argument("store", metavar="STORE", help="Zarr store written by `jaxcable sweep`")
+    pl.add_argument("--out", required=True, metavar="FILE", help="image file (.png, .pdf, .svg)")
+    pl.add_argument(
+        "--var", default="a_max", choices=("a_max", "a_min", "both"),
+        help="maps: which limit to draw (default a_max, Fig. 5; a_min is Fig. 6)",
+    )  # fmt: skip
+    pl.add_argument(
+        "--sel", action="append", default=[], metavar="NAME=VALUE",
+        help="pick one value of an extra dimension (e.g. --sel rho=0.03); repeatable",
+    )  # fmt: skip
+    pl.add_argument("--dpi", type=int, default=150)
+
+    fg = sub.add_parser(
+        "figures",
+        help="regenerate figures/*.png and the README's paper comparison",
+        description=(
+            "Run sweeps/fig5_fig6.toml, sweeps/fig7.toml and sweeps/fig5_margin.toml, draw "
+            "figures/fig5_max_accel.png, fig6_min_accel.png and fig7_lines.png, and rewrite "
+            "the paper-comparison block of README.md from the stores."
+        ),
+    )
+    fg.add_argument("--sweeps", default="sweeps", metavar="DIR", help="sweep files (sweeps/)")
+    fg.add_argument("--out-dir", default="figures", metavar="DIR", help="figures (figures/)")
+    fg.add_argument(
+        "--work", default=None, metavar="DIR",
+        help="keep the stores here (default: a temporary directory, removed afterwards)",
+    )  # fmt: skip
+    fg.add_argument(
+        "--readme", default="README.md", metavar="FILE",
+        help="README whose paper-comparison block is rewritten ('' to skip)",
+    )  # fmt: skip
     return parser
 
 
-def _limits(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+def _x64() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+
+
+def _sweep(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    _x64()  # before the robot is built: its leaves take the default float dtype
+    import jax
+
+    from jaxcable.config import load_sweep
+
+    spec, chunk_items = load_sweep(args.config, args.overrides)  # errors before any work
+    if args.chunk_items is not None:
+        if args.chunk_items < 1:
+            parser.error(f"--chunk-items: expected a positive integer, got {args.chunk_items}")
+        chunk_items = args.chunk_items
+
+    from jaxcable.store import run_sweep
+    from jaxcable.sweep import plan
+
+    layout = plan(spec, chunk_items)
+    devices = jax.local_devices()
+    print(
+        f"{spec.name}: {layout.n_items:,} limit pairs, dims {dict(zip(spec.dims, spec.shape))}, "
+        f"{layout.n_chunks} chunk(s), {len(devices)} {devices[0].platform} device(s)",
+        file=sys.stderr,
+    )
+    try:
+        rep = run_sweep(
+            spec, args.out, chunk_items=chunk_items, overwrite=args.overwrite,
+            progress=not args.no_progress,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        print(
+            f"jaxcable: interrupted; completed chunks are kept in {args.out}. Run the same "
+            "command again to resume.",
+            file=sys.stderr,
+        )
+        return 130
+    if rep.computed == 0:
+        print(f"{args.out}: already complete ({rep.n_chunks} chunks); nothing to do")
+    else:
+        resumed = f", {rep.skipped} already present (resumed)" if rep.skipped else ""
+        print(
+            f"{args.out}: computed {rep.computed} chunk(s){resumed}: {rep.items:,} limit pairs "
+            f"in {rep.seconds:.2f} s ({rep.rate:,.0f} pairs/s, compilation and writing included)"
+        )
+    return 0
+
+
+def _pairs(items: list[str], flag: str, parser) -> dict:
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            parser.error(f"{flag} {item!r}: expected NAME=VALUE")
+        if value.lower() in ("true", "false"):
+            out[name] = value.lower() == "true"
+            continue
+        try:
+            out[name] = float(value)
+        except ValueError:
+            parser.error(f"{flag} {item!r}: VALUE must be a number or true/false")
+    return out
+
+
+def _plot(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from jaxcable.plots import plot_dataset
+    from jaxcable.store import open_sweep
+
+    sel = _pairs(args.sel, "--sel", parser)
+    ds = open_sweep(args.store)
+    fig = plot_dataset(ds, args.var, sel=sel)
+    fig.savefig(args.out, dpi=args.dpi)
+    print(f"{args.out}: drawn from {args.store}")
+    return 0
+
+
+_BEGIN = "<!-- paper-comparison:begin (generated by `jaxcable figures`; do not edit) -->"
+_END = "<!-- paper-comparison:end -->"
+
+
+def replace_block(text: str, block: str) -> str:
+    """``text`` with the generated paper-comparison block replaced by ``block``."""
+    if _BEGIN not in text or _END not in text:
+        raise ConfigError(f"README: markers {_BEGIN!r} and {_END!r} not found")
+    head, rest = text.split(_BEGIN, 1)
+    _, tail = rest.split(_END, 1)
+    return f"{head}{_BEGIN}\n{block}{_END}{tail}"
+
+
+def _figures(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import tempfile
+    from pathlib import Path
+
+    _x64()
+    from jaxcable.config import load_sweep
+
+    sweeps = Path(args.sweeps)
+    specs = {n: load_sweep(sweeps / f"{n}.toml") for n in ("fig5_fig6", "fig7", "fig5_margin")}
+    from jaxcable import comparison
+    from jaxcable.plots import plot_lines, plot_maps
+    from jaxcable.store import open_sweep, run_sweep
+
+    out_dir = Path(args.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(args.work or tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        ds = {}
+        for name, (spec, chunk_items) in specs.items():
+            store = work / f"{name}.zarr"
+            rep = run_sweep(spec, store, chunk_items=chunk_items, progress=False)
+            print(f"{store}: {rep.items:,} pairs in {rep.seconds:.2f} s", file=sys.stderr)
+            ds[name] = open_sweep(store).load()
+        for path, fig in (
+            (out_dir / "fig5_max_accel.png", plot_maps(ds["fig5_fig6"], "a_max")),
+            (out_dir / "fig6_min_accel.png", plot_maps(ds["fig5_fig6"], "a_min")),
+            (out_dir / "fig7_lines.png", plot_lines(ds["fig7"])),
+        ):
+            fig.savefig(path, dpi=120)
+            print(f"{path}: written")
+        block = comparison.comparison_markdown(
+            comparison.map_summary(ds["fig5_fig6"]),
+            comparison.margin_summary(ds["fig5_margin"]),
+            comparison.lines_summary(ds["fig7"]),
+        )
+    print(block)
+    if args.readme:
+        readme = Path(args.readme)
+        readme.write_text(replace_block(readme.read_text(), block))
+        print(f"{readme}: paper comparison updated")
+    return 0
+
+
+def _limits(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    _x64()
     import numpy as np
 
     import jaxcable as jc
@@ -126,10 +327,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
+    from jaxcable.plots import PlotError
+    from jaxcable.store import StoreError
+
+    commands = {"limits": _limits, "sweep": _sweep, "plot": _plot, "figures": _figures}
     try:
-        if args.command == "limits":
-            return _limits(args, parser)
-    except ConfigError as err:
+        if args.command in commands:
+            return commands[args.command](args, parser)
+    except (ConfigError, StoreError, PlotError) as err:
         print(f"jaxcable: error: {err}", file=sys.stderr)
         return 2
     parser.error(f"unknown command {args.command!r}")

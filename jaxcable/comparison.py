@@ -1,0 +1,144 @@
+r"""The paper comparison of Figs. 5-7, computed from sweep datasets (never typed by hand).
+
+:func:`map_summary`, :func:`margin_summary` and :func:`lines_summary` reduce the datasets of
+``sweeps/fig5_fig6.toml``, ``sweeps/fig5_margin.toml`` and ``sweeps/fig7.toml``;
+:func:`comparison_markdown` writes the README's comparison section from them
+(``jaxcable figures`` regenerates it, and a test checks that the README matches).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["map_summary", "margin_summary", "lines_summary", "comparison_markdown", "MARGINS"]
+
+#: Margins [m] by which the frame is grown when looking for the paper's 35 m/s^2.
+MARGINS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)
+PAPER = {"max_without": 35.0, "max_with": 28.0, "envelope_gap": 8.0}
+
+
+def _frame(ds):
+    a = np.asarray(ds.attrs["robot"]["anchors"])
+    return a[:, 0].min(), a[:, 0].max(), a[:, 1].min(), a[:, 1].max()
+
+
+def map_summary(ds) -> dict:
+    r"""Per variant (key False / True): the maximum of ``a_max`` and where, the anchor of the
+    broken cable's distance from it, the share and area of the feasible plane with
+    ``a_min < 0`` (the static stability zone), and the infeasible share."""
+    out = {}
+    anchors = np.asarray(ds.attrs["robot"]["anchors"])
+    broken = int(ds.attrs.get("broken_cable", 0))
+    dx = float(np.diff(ds["x"].values[:2])[0]) if ds.sizes["x"] > 1 else 0.0
+    dy = float(np.diff(ds["y"].values[:2])[0]) if ds.sizes["y"] > 1 else 0.0
+    for act in [bool(a) for a in ds["actuator"].values]:
+        part = ds.sel(actuator=act).squeeze("z", drop=True).transpose("x", "y")
+        hi = part["a_max"].values
+        lo = part["a_min"].values
+        feas = part["feasible"].values
+        i, j = np.unravel_index(np.nanargmax(hi), hi.shape)
+        where = np.array([float(part["x"][i]), float(part["y"][j])])
+        near = float(np.linalg.norm(where - anchors[broken - 1, :2])) if broken else None
+        stable = feas & (lo < 0)
+        out[act] = {
+            "max_a_max": float(hi[i, j]),
+            "argmax_xy": where.tolist(),
+            "argmax_to_broken_anchor_m": near,
+            "min_a_max": float(np.nanmin(hi)),
+            "stable_share": float(stable.sum() / max(feas.sum(), 1)),
+            "stable_area_m2": float(stable.sum() * dx * dy),
+            "infeasible_share": float(1.0 - feas.mean()),
+            "points": int(feas.size),
+        }
+    return out
+
+
+def margin_summary(ds, margins=MARGINS) -> dict:
+    r"""The maximum of ``a_max`` inside the frame grown by each margin [m], per variant."""
+    x0, x1, y0, y1 = _frame(ds)
+    x, y = ds["x"], ds["y"]
+    rows = {}
+    for act in [bool(a) for a in ds["actuator"].values]:
+        hi = ds["a_max"].sel(actuator=act).squeeze("z", drop=True)
+        vals = []
+        for m in margins:
+            inside = (x >= x0 - m - 1e-9) & (x <= x1 + m + 1e-9)
+            inside = inside & (y >= y0 - m - 1e-9) & (y <= y1 + m + 1e-9)
+            vals.append(float(hi.where(inside).max(skipna=True)))
+        rows[act] = vals
+    return {"margins": list(margins), "max_a_max": rows}
+
+
+def lines_summary(ds) -> dict:
+    r"""Per variant: the largest ``a_max`` on the lines, and the largest gaps between the
+    on-line limits and the off-line envelope (upper: a line's maximum above the envelope's
+    minimum of maxima; lower: the envelope's maximum of minima above a line's minimum), with
+    the signed distance where each occurs."""
+    from jaxcable.plots import line_envelope
+
+    env_max, env_min = line_envelope(ds)
+    out = {}
+    s = ds["distance"].values
+    for act in [bool(a) for a in ds["actuator"].values]:
+        hi = ds["a_max"].sel(actuator=act).transpose("direction", "distance").values
+        lo = ds["a_min"].sel(actuator=act).transpose("direction", "distance").values
+        up = hi - env_max.sel(actuator=act).values[None, :]
+        down = env_min.sel(actuator=act).values[None, :] - lo
+        iu = np.unravel_index(np.nanargmax(up), up.shape)
+        idn = np.unravel_index(np.nanargmax(down), down.shape)
+        out[act] = {
+            "max_a_max": float(np.nanmax(hi)),
+            "gap_upper": float(up[iu]),
+            "gap_upper_at_m": float(s[iu[1]]),
+            "gap_lower": float(down[idn]),
+            "gap_lower_at_m": float(s[idn[1]]),
+            "lines": int(hi.shape[0]),
+            "points_per_line": int(hi.shape[1]),
+        }
+    return out
+
+
+def comparison_markdown(maps: dict, margin: dict, lines: dict) -> str:
+    r"""The README's paper-comparison section (Markdown) from the three summaries."""
+
+    def f(x, nd=1):
+        return f"{x:.{nd}f}"
+
+    wo, wi = maps[False], maps[True]
+    lines_wo, lines_wi = lines[False], lines[True]
+    ms = margin["margins"]
+    mx = margin["max_a_max"]
+    reach = [m for m, v in zip(ms, mx[False], strict=True) if v >= PAPER["max_without"]]
+    reach_txt = (
+        f"the maximum without actuator dynamics first reaches {PAPER['max_without']:g} m/s^2 "
+        f"when the map extends {reach[0]:g} m beyond the frame"
+        if reach
+        else f"no margin up to {ms[-1]:g} m reaches {PAPER['max_without']:g} m/s^2"
+    )
+    table = "\n".join(
+        f"| {m:g} | {f(a)} | {f(b)} |" for m, a, b in zip(ms, mx[False], mx[True], strict=True)
+    )
+    return f"""\
+| quantity | paper | jaxcable, without actuator dynamics | jaxcable, with actuator dynamics |
+|---|---|---|---|
+| max of a_max on z = 0.3 m inside the frame (Fig. 5) | 35 / 28 m/s^2 | {f(wo['max_a_max'])} m/s^2 at ({f(wo['argmax_xy'][0], 2)}, {f(wo['argmax_xy'][1], 2)}) m | {f(wi['max_a_max'])} m/s^2 at ({f(wi['argmax_xy'][0], 2)}, {f(wi['argmax_xy'][1], 2)}) m |
+| distance of that maximum from the broken cable's anchor (xy) | "near the origin of cable 3" | {f(wo['argmax_to_broken_anchor_m'], 2)} m | {f(wi['argmax_to_broken_anchor_m'], 2)} m |
+| static stability zone (a_min < 0), share of the feasible plane (Fig. 6) | a zone around the SP | {f(100 * wo['stable_share'])} % ({f(wo['stable_area_m2'], 2)} m^2) | {f(100 * wi['stable_share'])} % ({f(wi['stable_area_m2'], 2)} m^2) |
+| infeasible share of the plane | - | {f(100 * wo['infeasible_share'], 3)} % | {f(100 * wi['infeasible_share'], 3)} % |
+| max of a_max on the nine Fig. 7 lines | - | {f(lines_wo['max_a_max'])} m/s^2 | {f(lines_wi['max_a_max'])} m/s^2 |
+| largest gap, on-line maxima above the off-line envelope (Fig. 7) | about 8 m/s^2 (with torques) | {f(lines_wo['gap_upper'])} m/s^2 at s = {f(lines_wo['gap_upper_at_m'], 2)} m | {f(lines_wi['gap_upper'])} m/s^2 at s = {f(lines_wi['gap_upper_at_m'], 2)} m |
+| largest gap, off-line envelope above on-line minima (Fig. 7) | - | {f(lines_wo['gap_lower'])} m/s^2 at s = {f(lines_wo['gap_lower_at_m'], 2)} m | {f(lines_wi['gap_lower'])} m/s^2 at s = {f(lines_wi['gap_lower_at_m'], 2)} m |
+
+Where could the paper's 35 m/s^2 come from? Inside the frame our map without actuator
+dynamics peaks at {f(wo['max_a_max'])} m/s^2. Growing the map beyond the frame
+(`sweeps/fig5_margin.toml`), {reach_txt}:
+
+| margin beyond the frame [m] | max a_max without actuator [m/s^2] | with actuator [m/s^2] |
+|---|---|---|
+{table}
+
+The Fig. 7 lines leave the plane (up to 10 deg of elevation, z up to 0.73 m) and reach
+{f(lines_wo['max_a_max'])} m/s^2 without actuator dynamics: a map drawn above z = 0.3 m, or
+one extending past the frame, are both consistent with the paper's 35; the paper's 28 with
+actuator dynamics matches our {f(wi['max_a_max'])} inside the frame.
+"""

@@ -1,0 +1,179 @@
+r"""Figures of sweeps in the style of the paper: heat maps (Figs. 5-6) and lines (Fig. 7).
+
+The functions take an :class:`xarray.Dataset` (:func:`jaxcable.store.open_sweep` or
+:func:`jaxcable.sweep.compute`) and return a :class:`matplotlib.figure.Figure` built without
+pyplot (no global state; works headless). In a notebook, display the returned figure or pass
+your own ``fig``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["select", "plot_maps", "plot_lines", "line_envelope", "plot_dataset", "PlotError"]
+
+_TITLES = {False: "without actuator dynamics", True: "with actuator dynamics"}
+_VAR_LABEL = {"a_max": "maximum acceleration", "a_min": "minimum acceleration"}
+
+
+class PlotError(ValueError):
+    """The dataset cannot be drawn as asked (the message says which selection is needed)."""
+
+
+def select(ds, sel: dict | None = None, keep: tuple[str, ...] = ()):
+    r"""Select ``sel`` (name -> value, nearest coordinate) and squeeze length-1 dimensions
+    that are not in ``keep``; raise :class:`PlotError` naming any dimension left over."""
+    sel = dict(sel or {})
+    for name, value in list(sel.items()):
+        if name not in ds.dims:
+            raise PlotError(f"--sel {name}: no such dimension; dimensions are {list(ds.dims)}")
+        coord = ds[name]
+        if coord.dtype == bool:
+            sel[name] = bool(value) if not isinstance(value, str) else value.lower() == "true"
+    exact = {k: v for k, v in sel.items() if ds[k].dtype == bool}
+    near = {k: v for k, v in sel.items() if k not in exact}
+    if exact:
+        ds = ds.sel(exact)
+    if near:
+        ds = ds.sel(near, method="nearest")
+    extra = [d for d in ds.dims if d not in keep and ds.sizes[d] > 1]
+    if extra:
+        choices = "; ".join(
+            f"{d}: {np.asarray(ds[d].values)[:6].round(6).tolist()}"
+            + (" ..." if ds.sizes[d] > 6 else "")
+            for d in extra
+        )
+        raise PlotError(
+            f"the plot needs one value of {extra}; pass --sel NAME=VALUE (nearest), e.g. "
+            f"--sel {extra[0]}={np.asarray(ds[extra[0]].values).ravel()[0]:g} ({choices})"
+        )
+    return ds.squeeze([d for d in ds.dims if d not in keep and ds.sizes[d] == 1], drop=False)
+
+
+def _new_figure(fig, ncols, nrows=1):
+    from matplotlib.figure import Figure
+
+    if fig is None:
+        fig = Figure(figsize=(5.6 * ncols, 3.9 * nrows), layout="constrained")
+    axes = np.asarray(fig.subplots(nrows, ncols, squeeze=False))
+    return fig, axes
+
+
+def plot_maps(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
+    r"""Heat maps of ``var`` (``"a_max"``, ``"a_min"`` or ``"both"``) over ``(x, y)``, one
+    panel per ``actuator`` variant with one shared colour scale per variable, the safe pose
+    marked, the anchors drawn (the broken one crossed) and the static stability boundary
+    (``a_min = 0``, dashed) drawn. Infeasible points are grey."""
+    import matplotlib as mpl
+
+    if var not in ("a_max", "a_min", "both"):
+        raise PlotError(f"--var: expected a_max, a_min or both, got {var!r}")
+    ds = select(ds, sel, keep=("actuator", "x", "y"))
+    if "x" not in ds.dims or "y" not in ds.dims:
+        raise PlotError(f"a map needs x and y dimensions; this sweep has {list(ds.dims)}")
+    variables = ["a_max", "a_min"] if var == "both" else [var]
+    acts = [bool(a) for a in np.atleast_1d(ds["actuator"].values)]
+    fig, axes = _new_figure(fig, len(acts), len(variables))
+    base = mpl.colormaps["viridis"].with_extremes(bad="0.85")
+    x, y = ds["x"].values, ds["y"].values
+    anchors = np.asarray(ds.attrs["robot"]["anchors"])
+    broken = int(ds.attrs.get("broken_cable", 0))
+    target = ds.attrs.get("target")
+    for row, name in enumerate(variables):
+        data = ds[name].transpose(..., "x", "y")
+        lo, hi = float(np.nanmin(data.values)), float(np.nanmax(data.values))
+        cmap = base
+        norm = mpl.colors.Normalize(vmin=lo, vmax=hi)
+        if name == "a_min" and lo < 0 < hi:
+            # Diverging about 0: blue is the static stability zone (a_min < 0, Fig. 6).
+            cmap = mpl.colormaps["RdBu_r"].with_extremes(bad="0.85")
+            norm = mpl.colors.TwoSlopeNorm(vcenter=0.0, vmin=lo, vmax=hi)
+        for col, act in enumerate(acts):
+            ax = axes[row, col]
+            part = data.sel(actuator=act) if "actuator" in data.dims else data
+            vals = np.asarray(part.values).T  # (y, x) for pcolormesh
+            mesh = ax.pcolormesh(x, y, vals, cmap=cmap, norm=norm, shading="nearest")
+            a_min = ds["a_min"].sel(actuator=act) if "actuator" in ds["a_min"].dims else ds.a_min
+            zmin = np.asarray(a_min.transpose("x", "y").values).T
+            if np.nanmin(zmin) < 0 < np.nanmax(zmin):
+                ax.contour(x, y, np.nan_to_num(zmin, nan=np.nanmax(zmin)), levels=[0.0],
+                           colors="k", linestyles="--", linewidths=1.2)  # fmt: skip
+            for i, a in enumerate(anchors):
+                style = dict(marker="x", color="red", s=70) if i + 1 == broken else dict(
+                    marker="s", color="k", s=25
+                )
+                ax.scatter([a[0]], [a[1]], zorder=3, clip_on=False, **style)
+            if target is not None and ds.attrs.get("direction_rule") == "towards":
+                ax.scatter([target[0]], [target[1]], marker="*", s=160, color="white",
+                           edgecolors="k", zorder=4, label="SP")  # fmt: skip
+            ax.set_aspect("equal")
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel("y [m]")
+            letter = "abcdefgh"[row * len(acts) + col]
+            ax.set_title(f"({letter}) {_VAR_LABEL[name]}, {_TITLES[act]}", fontsize=10)
+        fig.colorbar(mesh, ax=list(axes[row]), label=f"{name} [m/s$^2$]", shrink=0.9)
+    z = ds["z"].values if "z" in ds.coords else None
+    where = f" at z = {float(np.ravel(z)[0]):g} m" if z is not None and np.size(z) == 1 else ""
+    label = f"cable {broken} broken" if broken else "intact robot"
+    fig.suptitle(
+        f"{ds.attrs.get('sweep_name', '')}: limits towards the SP{where}, {label}; "
+        "dashed: a_min = 0 (static stability boundary); grey: infeasible",
+        fontsize=10,
+    )
+    return fig
+
+
+def line_envelope(ds):
+    r"""The off-line envelope of a lines sweep (paper Fig. 7): at every distance the minimum
+    over the lines of the maxima and the maximum of the minima (lines infeasible there are
+    skipped). Returns ``(env_max, env_min)`` DataArrays without the ``direction`` dimension."""
+    if "direction" not in ds.dims or "distance" not in ds.dims:
+        raise PlotError(f"an envelope needs direction and distance dimensions: {list(ds.dims)}")
+    return ds["a_max"].min("direction", skipna=True), ds["a_min"].max("direction", skipna=True)
+
+
+def plot_lines(ds, *, sel: dict | None = None, fig=None):
+    r"""Fig. 7 style: limits against the signed distance along each line, maxima red, minima
+    blue, the off-line envelope black; one panel per ``actuator`` variant, shared y scale."""
+    ds = select(ds, sel, keep=("actuator", "direction", "distance"))
+    acts = [bool(a) for a in np.atleast_1d(ds["actuator"].values)]
+    fig, axes = _new_figure(fig, len(acts))
+    env_max, env_min = line_envelope(ds)
+    s = ds["distance"].values
+    for col, act in enumerate(acts):
+        ax = axes[0, col]
+
+        def part(da, act=act):
+            return da.sel(actuator=act) if "actuator" in da.dims else da
+
+        hi = part(ds["a_max"]).transpose("direction", "distance").values
+        lo = part(ds["a_min"]).transpose("direction", "distance").values
+        for i in range(hi.shape[0]):
+            ax.plot(s, hi[i], color="tab:red", lw=0.9, alpha=0.7, label="max" if i == 0 else None)
+            ax.plot(s, lo[i], color="tab:blue", lw=0.9, alpha=0.7, label="min" if i == 0 else None)
+        ax.plot(s, part(env_max).values, color="k", lw=2.2, label="off-line envelope")
+        ax.plot(s, part(env_min).values, color="k", lw=2.2)
+        ax.axhline(0.0, color="0.5", lw=0.6)
+        ax.axvline(0.0, color="0.5", lw=0.6, ls=":")
+        ax.set_xlabel("signed distance from the SP along the line [m]")
+        ax.set_ylabel("acceleration along d [m/s$^2$]")
+        ax.set_title(f"({'ab'[col]}) {_TITLES[act]}", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    y = [ax.get_ylim() for ax in axes[0]]
+    for ax in axes[0]:
+        ax.set_ylim(min(a for a, _ in y), max(b for _, b in y))
+    n = ds.sizes["direction"]
+    fig.suptitle(
+        f"{ds.attrs.get('sweep_name', '')}: limits along {n} lines through the SP "
+        f"(d = -e; distance > 0 on the sector side)",
+        fontsize=10,
+    )
+    return fig
+
+
+def plot_dataset(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
+    r"""Draw a sweep the way its geometry suggests: lines for a lines sweep, maps otherwise."""
+    if ds.attrs.get("direction_rule") == "line":
+        return plot_lines(ds, sel=sel, fig=fig)
+    return plot_maps(ds, var, sel=sel, fig=fig)
