@@ -152,8 +152,9 @@ def _sweep(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     layout = plan(spec, chunk_items)
     devices = jax.local_devices()
+    dims = dict(zip(spec.dims, spec.shape, strict=True))
     print(
-        f"{spec.name}: {layout.n_items:,} limit pairs, dims {dict(zip(spec.dims, spec.shape))}, "
+        f"{spec.name}: {layout.n_items:,} limit pairs, dims {dims}, "
         f"{layout.n_chunks} chunk(s), {len(devices)} {devices[0].platform} device(s)",
         file=sys.stderr,
     )

@@ -92,10 +92,20 @@ def lines_summary(ds) -> dict:
             "gap_upper_at_m": float(s[iu[1]]),
             "gap_lower": float(down[idn]),
             "gap_lower_at_m": float(s[idn[1]]),
+            # Distances where no acceleration is admissible on every line (envelope crossed).
+            "envelope_empty_m": np.round(
+                s[(env_min.sel(actuator=act) > env_max.sel(actuator=act)).values], 9
+            ).tolist(),
             "lines": int(hi.shape[0]),
             "points_per_line": int(hi.shape[1]),
         }
     return out
+
+
+def _where(distances) -> str:
+    if not distances:
+        return "none"
+    return ", ".join(f"{d:.2f}" for d in distances) + " m"
 
 
 def comparison_markdown(maps: dict, margin: dict, lines: dict) -> str:
@@ -115,30 +125,68 @@ def comparison_markdown(maps: dict, margin: dict, lines: dict) -> str:
         if reach
         else f"no margin up to {ms[-1]:g} m reaches {PAPER['max_without']:g} m/s^2"
     )
+    if abs(wo["stable_share"] - wi["stable_share"]) < 1e-3:
+        zone = (
+            "The stability zone is the same with and without actuator dynamics: at rest the "
+            "torque rows only bound the static tensions, and with this rho the motors can hold "
+            "every tension up to tau_max."
+        )
+    else:
+        zone = (
+            "The torque rows shrink the stability zone from "
+            f"{f(100 * wo['stable_share'])} % to {f(100 * wi['stable_share'])} % of the plane."
+        )
     table = "\n".join(
         f"| {m:g} | {f(a)} | {f(b)} |" for m, a, b in zip(ms, mx[False], mx[True], strict=True)
     )
-    return f"""\
-| quantity | paper | jaxcable, without actuator dynamics | jaxcable, with actuator dynamics |
-|---|---|---|---|
-| max of a_max on z = 0.3 m inside the frame (Fig. 5) | 35 / 28 m/s^2 | {f(wo['max_a_max'])} m/s^2 at ({f(wo['argmax_xy'][0], 2)}, {f(wo['argmax_xy'][1], 2)}) m | {f(wi['max_a_max'])} m/s^2 at ({f(wi['argmax_xy'][0], 2)}, {f(wi['argmax_xy'][1], 2)}) m |
-| distance of that maximum from the broken cable's anchor (xy) | "near the origin of cable 3" | {f(wo['argmax_to_broken_anchor_m'], 2)} m | {f(wi['argmax_to_broken_anchor_m'], 2)} m |
-| static stability zone (a_min < 0), share of the feasible plane (Fig. 6) | a zone around the SP | {f(100 * wo['stable_share'])} % ({f(wo['stable_area_m2'], 2)} m^2) | {f(100 * wi['stable_share'])} % ({f(wi['stable_area_m2'], 2)} m^2) |
-| infeasible share of the plane | - | {f(100 * wo['infeasible_share'], 3)} % | {f(100 * wi['infeasible_share'], 3)} % |
-| max of a_max on the nine Fig. 7 lines | - | {f(lines_wo['max_a_max'])} m/s^2 | {f(lines_wi['max_a_max'])} m/s^2 |
-| largest gap, on-line maxima above the off-line envelope (Fig. 7) | about 8 m/s^2 (with torques) | {f(lines_wo['gap_upper'])} m/s^2 at s = {f(lines_wo['gap_upper_at_m'], 2)} m | {f(lines_wi['gap_upper'])} m/s^2 at s = {f(lines_wi['gap_upper_at_m'], 2)} m |
-| largest gap, off-line envelope above on-line minima (Fig. 7) | - | {f(lines_wo['gap_lower'])} m/s^2 at s = {f(lines_wo['gap_lower_at_m'], 2)} m | {f(lines_wi['gap_lower'])} m/s^2 at s = {f(lines_wi['gap_lower_at_m'], 2)} m |
 
+    def at(x, xy):
+        return f"{f(x)} m/s^2 at ({f(xy[0], 2)}, {f(xy[1], 2)}) m"
+
+    def zone_of(s):
+        return f"{f(100 * s['stable_share'])} % ({f(s['stable_area_m2'], 2)} m^2)"
+
+    def gap(s, key):
+        return f"{f(s[key])} m/s^2 at s = {f(s[key + '_at_m'], 2)} m"
+
+    rows = [
+        ("max of a_max on z = 0.3 m inside the frame (Fig. 5)", "35 / 28 m/s^2",
+         at(wo["max_a_max"], wo["argmax_xy"]), at(wi["max_a_max"], wi["argmax_xy"])),
+        ("distance of that maximum from the broken cable's anchor (xy)",
+         '"near the origin of cable 3"', f"{f(wo['argmax_to_broken_anchor_m'], 2)} m",
+         f"{f(wi['argmax_to_broken_anchor_m'], 2)} m"),
+        ("static stability zone (a_min < 0), share of the feasible plane (Fig. 6)",
+         "a zone around the SP", zone_of(wo), zone_of(wi)),
+        ("infeasible share of the plane", "-", f"{f(100 * wo['infeasible_share'], 3)} %",
+         f"{f(100 * wi['infeasible_share'], 3)} %"),
+        ("max of a_max on the nine Fig. 7 lines", "-", f"{f(lines_wo['max_a_max'])} m/s^2",
+         f"{f(lines_wi['max_a_max'])} m/s^2"),
+        ("largest gap, on-line maxima above the off-line envelope (Fig. 7)",
+         "about 8 m/s^2 (with torques)", gap(lines_wo, "gap_upper"), gap(lines_wi, "gap_upper")),
+        ("largest gap, off-line envelope above on-line minima (Fig. 7)", "-",
+         gap(lines_wo, "gap_lower"), gap(lines_wi, "gap_lower")),
+        ("distances where the off-line envelope is empty (max of minima > min of maxima)", "-",
+         _where(lines_wo["envelope_empty_m"]), _where(lines_wi["envelope_empty_m"])),
+    ]  # fmt: skip
+    head = (
+        "| quantity | paper | jaxcable, without actuator dynamics | "
+        "jaxcable, with actuator dynamics |\n|---|---|---|---|\n"
+    )
+    main = head + "".join(f"| {a} | {b} | {c} | {d} |\n" for a, b, c, d in rows)
+    return (
+        main
+        + f"""
 Where could the paper's 35 m/s^2 come from? Inside the frame our map without actuator
-dynamics peaks at {f(wo['max_a_max'])} m/s^2. Growing the map beyond the frame
+dynamics peaks at {f(wo["max_a_max"])} m/s^2. Growing the map beyond the frame
 (`sweeps/fig5_margin.toml`), {reach_txt}:
 
 | margin beyond the frame [m] | max a_max without actuator [m/s^2] | with actuator [m/s^2] |
 |---|---|---|
 {table}
 
-The Fig. 7 lines leave the plane (up to 10 deg of elevation, z up to 0.73 m) and reach
-{f(lines_wo['max_a_max'])} m/s^2 without actuator dynamics: a map drawn above z = 0.3 m, or
-one extending past the frame, are both consistent with the paper's 35; the paper's 28 with
-actuator dynamics matches our {f(wi['max_a_max'])} inside the frame.
+The Fig. 7 lines also leave the plane (up to 10 deg of elevation, z up to 0.73 m) and reach
+{f(lines_wo["max_a_max"])} m/s^2 without actuator dynamics: points above z = 0.3 m give larger
+limits too. With actuator dynamics our in-frame maximum, {f(wi["max_a_max"])} m/s^2, is the
+paper's 28 to within {f(abs(wi["max_a_max"] - PAPER["max_with"]))} m/s^2. {zone}
 """
+    )

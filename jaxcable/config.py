@@ -143,7 +143,7 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...], where: s
             value = tomllib.loads(f"v = {text.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             raise ConfigError(
-                f"--set {item!r}: the value is not TOML (quote strings: key=\"text\")"
+                f'--set {item!r}: the value is not TOML (quote strings: key="text")'
             ) from None
         node = data
         parts = key.split(".")
@@ -276,7 +276,9 @@ def sweep_from_dict(
     else:
         robot = paper_robot()
     changes = {
-        k: numeric(v, f"{where}: [robot] {k}") for k, v in rob.items() if k not in ("file", "broken")
+        k: numeric(v, f"{where}: [robot] {k}")
+        for k, v in rob.items()
+        if k not in ("file", "broken")
     }
     if changes:
         try:
@@ -300,9 +302,7 @@ def sweep_from_dict(
     direction_coords: dict = {}
     if "grid" in data:
         grid = _keys(data["grid"], "grid", ("x", "y", "z"), where, required=("x", "y", "z"))
-        axes = tuple(
-            Axis(c, _axis_values(grid[c], f"{where}: [grid] {c}"), "m") for c in "xyz"
-        )
+        axes = tuple(Axis(c, _axis_values(grid[c], f"{where}: [grid] {c}"), "m") for c in "xyz")
         if "direction" not in data:
             raise ConfigError(
                 f"{where}: missing table [direction] (towards = [x, y, z], vectors = [[...]] "
@@ -369,12 +369,12 @@ def sweep_from_dict(
     method = variant.get("method", "exact")
     if method not in ("exact", "iterative"):
         raise ConfigError(
-            f"{where}: [variant] method: expected \"exact\" or \"iterative\", got {method!r}"
+            f'{where}: [variant] method: expected "exact" or "iterative", got {method!r}'
         )
     if method == "iterative" and False in act:
         raise ConfigError(
             f"{where}: [variant] the iterative method always includes actuator dynamics; "
-            f"set actuator = true or method = \"exact\""
+            f'set actuator = true or method = "exact"'
         )
 
     ptab = _keys(data.get("params", {}), "params", tuple(PARAM_UNITS), where)

@@ -99,8 +99,10 @@ def plot_maps(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
                 ax.contour(x, y, np.nan_to_num(zmin, nan=np.nanmax(zmin)), levels=[0.0],
                            colors="k", linestyles="--", linewidths=1.2)  # fmt: skip
             for i, a in enumerate(anchors):
-                style = dict(marker="x", color="red", s=70) if i + 1 == broken else dict(
-                    marker="s", color="k", s=25
+                style = (
+                    dict(marker="x", color="red", s=70)
+                    if i + 1 == broken
+                    else dict(marker="s", color="k", s=25)
                 )
                 ax.scatter([a[0]], [a[1]], zorder=3, clip_on=False, **style)
             if target is not None and ds.attrs.get("direction_rule") == "towards":

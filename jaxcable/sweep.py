@@ -16,9 +16,10 @@ Dimensions, in this order (``docs/sweeps.md``):
   times fixed or sphere directions, ``(direction, distance)`` for lines through a centre.
 
 Directions: towards the target ``d = target - r`` (zero within :data:`AT_TARGET` of the target
-itself, which is then infeasible, NaN); fixed or sphere unit vectors; on a line ``r = c + s e`` the motion is along
-``d = -e`` for every signed distance ``s`` (towards the centre from the ``s > 0`` side, the way
-a straight-line stop that overshoots continues; our reading of Fig. 7). The end effector moves
+itself, which is then infeasible, NaN); fixed or sphere unit vectors; on a line
+``r = c + s e`` the motion is along ``d = -e`` for every signed distance ``s`` (towards the
+centre from the ``s > 0`` side, the way a straight-line stop that overshoots continues; our
+reading of Fig. 7). The end effector moves
 along ``d`` at ``speed`` (``v = speed d / |d|``).
 """
 
@@ -175,8 +176,10 @@ class SweepSpec:
 
     @property
     def shape(self) -> tuple[int, ...]:
-        return tuple(len(p.values) for p in self.params) + (len(self.actuator),) + tuple(
-            len(a) for a in self.geometry_arrays()
+        return (
+            tuple(len(p.values) for p in self.params)
+            + (len(self.actuator),)
+            + tuple(len(a) for a in self.geometry_arrays())
         )
 
     def geometry_arrays(self) -> list[np.ndarray]:
@@ -308,7 +311,8 @@ def _points(rule: str, arrays, target):
         return r, jnp.where(close, 0.0, d)
     dirs = arrays[3]
     shape = r.shape[:3] + dirs.shape
-    return jnp.broadcast_to(r[:, :, :, None, :], shape), jnp.broadcast_to(dirs[None, None, None], shape)
+    d = jnp.broadcast_to(dirs[None, None, None], shape)
+    return jnp.broadcast_to(r[:, :, :, None, :], shape), d
 
 
 @partial(
@@ -397,7 +401,8 @@ def iter_chunks(
         region = layout.region(k)
         outer, inner = region[:n_outer], region[n_outer:]
         values = tuple(
-            jnp.asarray(p.values[s.start], dtype) for p, s in zip(spec.params, outer[:-1], strict=True)
+            jnp.asarray(p.values[s.start], dtype)
+            for p, s in zip(spec.params, outer[:-1], strict=True)
         )
         arrays = tuple(
             jnp.asarray(_pad_first(a[s], c), dtype)

@@ -299,8 +299,9 @@ ds = sw.compute(spec)
 assert ds.a_max.dtype == np.float32, ds.a_max.dtype
 print(float(ds.a_max.max()), float(ds.feasible.mean()))
 """
+    env = dict(os.environ, JAX_ENABLE_X64="0")
     res = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True,
-                         text=True, timeout=300, env=dict(os.environ, JAX_ENABLE_X64="0"))  # fmt: skip
+                         text=True, timeout=300, env=env)  # fmt: skip
     assert res.returncode == 0, res.stderr
     amax, feas = map(float, res.stdout.split())
     spec, _ = _small_fig5()
