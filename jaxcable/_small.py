@@ -104,3 +104,20 @@ def select_live(xs: Sequence, broken: jax.Array | None) -> list:
         jax.tree_util.tree_map(lambda a, b, j=j: jnp.where(j >= broken, b, a), xs[j], xs[j + 1])
         for j in range(len(xs) - 1)
     ]
+
+
+def solve3(mat, rhs):
+    """``mat^-1 rhs`` for ``(..., 3, 3)`` and ``(..., 3)`` by the adjugate (elementwise, fused)."""
+    a, b, c = mat[..., 0, 0], mat[..., 0, 1], mat[..., 0, 2]
+    d, e, f = mat[..., 1, 0], mat[..., 1, 1], mat[..., 1, 2]
+    g, h, i = mat[..., 2, 0], mat[..., 2, 1], mat[..., 2, 2]
+    co = [e * i - f * h, -(d * i - f * g), d * h - e * g]
+    det = a * co[0] + b * co[1] + c * co[2]
+    adj = [
+        [co[0], -(b * i - c * h), b * f - c * e],
+        [co[1], a * i - c * g, -(a * f - c * d)],
+        [co[2], -(a * h - b * g), a * e - b * d],
+    ]
+    x, y, z = rhs[..., 0], rhs[..., 1], rhs[..., 2]
+    out = [(row[0] * x + row[1] * y + row[2] * z) / det for row in adj]
+    return jnp.stack(out, axis=-1)

@@ -7,6 +7,8 @@ Subcommands:
 * ``jaxcable sweep CONFIG --out STORE``: a sweep file (``docs/sweeps.md``) into a resumable
   Zarr store, chunk by chunk with a progress bar.
 * ``jaxcable plot STORE --out FILE.png``: heat maps (Figs. 5-6) or lines (Fig. 7) of a store.
+* ``jaxcable simulate CASE``: the recovery strategy end to end for a failure case (summary,
+  time series).
 * ``jaxcable figures``: regenerate ``figures/*.png`` and the README's paper comparison.
 
 User-facing cable numbers are 1-based as in the paper ("cable 3"); the library is 0-based.
@@ -19,6 +21,7 @@ import sys
 from collections.abc import Sequence
 
 from jaxcable.config import ConfigError
+from jaxcable.store import StoreError
 
 PAPER_SP = (0.55, 0.6, 0.3)
 PAPER_FAILURE_POINT = (1.85, 0.55, 0.3)
@@ -106,6 +109,24 @@ def _parser() -> argparse.ArgumentParser:
         help="pick one value of an extra dimension (e.g. --sel rho=0.03); repeatable",
     )  # fmt: skip
     pl.add_argument("--dpi", type=int, default=150)
+
+    sm = sub.add_parser(
+        "simulate",
+        help="simulate the recovery after a cable failure (summary, time series)",
+        description=(
+            "Closed-loop simulation of robot, actuators and recovery strategy for a failure "
+            "case file (docs/recovery.md): nominal motion, failure, connecting path, straight "
+            "line to the safe pose, hold."
+        ),
+    )
+    sm.add_argument("config", metavar="CASE", help="failure-case TOML (e.g. sweeps/paper_case.toml)")
+    sm.add_argument("--out", metavar="STORE", help="write the time series (xarray Zarr store)")
+    sm.add_argument("--summary-json", action="store_true", help="print the summary as one JSON")
+    sm.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+        help="override a case-file value (TOML syntax), e.g. --set robot.c_min=-1.4",
+    )  # fmt: skip
+    sm.add_argument("--overwrite", action="store_true", help="replace an existing --out store")
 
     fg = sub.add_parser(
         "figures",
@@ -206,6 +227,45 @@ def _plot(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     fig = plot_dataset(ds, args.var, sel=sel)
     fig.savefig(args.out, dpi=args.dpi)
     print(f"{args.out}: drawn from {args.store}")
+    return 0
+
+
+def _simulate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import json
+    import shutil
+    import time
+    from pathlib import Path
+
+    _x64()
+    import jax
+
+    from jaxcable.config import load_case
+    from jaxcable.simulate import simulate
+    from jaxcable.store import summary_dict, trajectory_dataset
+
+    robot, case, settings, info = load_case(args.config, args.overrides)
+    out = Path(args.out) if args.out else None
+    if out is not None and out.exists() and not args.overwrite:
+        raise StoreError(f"{out}: exists; choose another --out or pass --overwrite")
+    t0 = time.perf_counter()
+    traj, summary = jax.jit(simulate)(robot, case, settings)
+    summary = jax.block_until_ready(summary)
+    seconds = time.perf_counter() - t0
+    result = summary_dict(summary)
+    if args.summary_json:
+        print(json.dumps(result))
+    else:
+        print(f"{info['name']}: cable {info['broken_cable']} fails at {float(case.t_fail):g} s; "
+              f"safe pose {[round(float(x), 4) for x in case.sp]} m ({info['sp_source']}); "
+              f"{settings.steps} control steps in {seconds:.2f} s (compilation included)")  # fmt: skip
+        width = max(len(k) for k in result)
+        for key, value in result.items():
+            print(f"  {key:<{width}}  {value}")
+    if out is not None:
+        if out.exists():
+            shutil.rmtree(out)
+        trajectory_dataset(robot, traj, summary, info).to_zarr(out, mode="w", consolidated=False)
+        print(f"{out}: time series written", file=sys.stderr)
     return 0
 
 
@@ -329,9 +389,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     from jaxcable.plots import PlotError
-    from jaxcable.store import StoreError
 
-    commands = {"limits": _limits, "sweep": _sweep, "plot": _plot, "figures": _figures}
+    commands = {"limits": _limits, "sweep": _sweep, "plot": _plot, "figures": _figures,
+                "simulate": _simulate}  # fmt: skip
     try:
         if args.command in commands:
             return commands[args.command](args, parser)

@@ -39,6 +39,8 @@ __all__ = [
     "load_sweep",
     "sweep_from_dict",
     "apply_overrides",
+    "load_case",
+    "case_from_dict",
     "ROBOT_KEYS",
     "ACTUATOR_KEYS",
 ]
@@ -415,3 +417,162 @@ def load_sweep(path: str | Path, overrides: list[str] | tuple[str, ...] = ()):
     if overrides:
         text += "\n# --set overrides\n" + "".join(f"# {o}\n" for o in overrides)
     return sweep_from_dict(data, str(path), base_dir=Path(path).parent, text=text)
+
+
+# --------------------------------------------------------------------------- failure cases
+
+CASE_DOC = "docs/recovery.md"
+_CASE_TOP = ("name", "description", "robot", "failure", "safe_pose", "strategy", "control",
+             "simulation")  # fmt: skip
+_STRATEGY_KEYS = ("connecting", "connect_threshold", "detection_delay", "max_connect_s", "limits",
+                  "limits_resolution", "max_replans", "angles")  # fmt: skip
+_CONTROL_KEYS = ("rate", "kp", "kd", "kp_line", "kd_line")
+_SIM_KEYS = ("duration", "substeps", "stab_omega")
+
+
+def _float(tab, key, where, *, positive=False, nonneg=False):
+    value = float(numeric(tab[key], f"{where} {key}", ndim=0))
+    if positive and not value > 0:
+        raise ConfigError(f"{where} {key}: expected a positive number, got {value}")
+    if nonneg and value < 0:
+        raise ConfigError(f"{where} {key}: expected a non-negative number, got {value}")
+    return value
+
+
+def _int(tab, key, where, lo=1):
+    value = tab[key]
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        raise ConfigError(f"{where} {key}: expected an integer >= {lo}, got {value!r}")
+    return value
+
+
+def case_from_dict(data: dict[str, Any], where: str = "<case>", *, base_dir: str | Path = "."):
+    r"""Build ``(robot, case, settings, info)`` from parsed failure-case TOML
+    (``docs/recovery.md``); every problem raises :class:`ConfigError` naming the key and fix."""
+    import jax.numpy as jnp
+
+    from jaxcable.robot import paper_robot
+    from jaxcable.simulate import FailureCase, Settings
+    from jaxcable.workspace import slice_barycentre, static_equilibrium
+
+    extra = set(data) - set(_CASE_TOP)
+    if extra:
+        raise ConfigError(
+            f"{where}: unknown table(s) or key(s) {sorted(extra)}; expected some of "
+            f"{list(_CASE_TOP)} (see {CASE_DOC})"
+        )
+    rob = _keys(data.get("robot", {}), "robot", ("file", "broken") + ROBOT_KEYS + ACTUATOR_KEYS,
+                where, required=("broken",))  # fmt: skip
+    robot = load_robot(Path(base_dir) / rob["file"]) if "file" in rob else paper_robot()
+    changes = {k: numeric(v, f"{where}: [robot] {k}") for k, v in rob.items()
+               if k not in ("file", "broken")}  # fmt: skip
+    if changes:
+        try:
+            robot = robot.replace(**changes)
+        except ValueError as err:
+            raise ConfigError(f"{where}: [robot] {err}") from None
+    m = robot.n_cables
+    broken = rob["broken"]
+    if isinstance(broken, bool) or not isinstance(broken, int) or not 1 <= broken <= m:
+        raise ConfigError(
+            f"{where}: [robot] broken: expected the failing cable's number 1..{m} (1-based, as "
+            f"in the paper), got {broken!r}"
+        )
+    if np.any(np.asarray(robot.jm) <= 0):
+        raise ConfigError(f"{where}: [robot] jm: the simulation needs a positive motor inertia")
+
+    fail = _keys(data.get("failure", {}), "failure", ("time", "position", "velocity"), where,
+                 required=("time", "position", "velocity"))  # fmt: skip
+    t_fail = _float(fail, "time", f"{where}: [failure]", nonneg=True)
+    r_fail = _point(fail["position"], f"{where}: [failure] position")
+    _inside_frame(r_fail, robot, f"{where}: [failure] position")
+    v_fail = _point(fail["velocity"], f"{where}: [failure] velocity")
+
+    sp_tab = _keys(data.get("safe_pose", {}), "safe_pose", ("position", "height", "bounded"),
+                   where)  # fmt: skip
+    if ("position" in sp_tab) == ("height" in sp_tab):
+        raise ConfigError(
+            f"{where}: [safe_pose] give exactly one of position = [x, y, z] (explicit) or "
+            f"height = z (the barycentre of the residual workspace's slice, as the paper)"
+        )
+    bounded = sp_tab.get("bounded", False)
+    if not isinstance(bounded, bool):
+        raise ConfigError(f"{where}: [safe_pose] bounded: expected true or false")
+    if "position" in sp_tab:
+        sp = _point(sp_tab["position"], f"{where}: [safe_pose] position")
+        _inside_frame(sp, robot, f"{where}: [safe_pose] position")
+        sp_source = "explicit"
+    else:
+        z = _float(sp_tab, "height", f"{where}: [safe_pose]")
+        try:
+            sp = slice_barycentre(robot, z, broken - 1, bounded=bounded)
+        except ValueError as err:
+            raise ConfigError(f"{where}: [safe_pose] height: {err}; choose another") from None
+        sp_source = f"barycentre of the {'bounded' if bounded else 'SEW'} slice at z = {z:g} m"
+    if not bool(static_equilibrium(robot, sp, broken - 1)):
+        raise ConfigError(
+            f"{where}: [safe_pose] {np.round(sp, 4).tolist()} is not in the residual static "
+            f"workspace with cable {broken} broken (no tensions within [tau_min, tau_max] hold "
+            f"the end effector there); choose a safe pose inside it"
+        )
+
+    strat = _keys(data.get("strategy", {}), "strategy", _STRATEGY_KEYS, where)
+    ctrl = _keys(data.get("control", {}), "control", _CONTROL_KEYS, where)
+    sim = _keys(data.get("simulation", {}), "simulation", _SIM_KEYS, where)
+    kw: dict[str, Any] = {}
+    connect = strat.get("connecting", "lp")
+    if connect not in ("lp", "iterative"):
+        raise ConfigError(f"{where}: [strategy] connecting: expected \"lp\" or \"iterative\", "
+                          f"got {connect!r}")  # fmt: skip
+    if connect == "lp" and m - 1 != 3:
+        raise ConfigError(f"{where}: [strategy] connecting = \"lp\" needs 3 live cables "
+                          f"(a 4-cable robot); use \"iterative\"")  # fmt: skip
+    limits = strat.get("limits", "exact")
+    if limits not in ("exact", "iterative"):
+        raise ConfigError(f"{where}: [strategy] limits: expected \"exact\" or \"iterative\", "
+                          f"got {limits!r}")  # fmt: skip
+    kw.update(connect=connect, limits_method=limits)
+    for key in ("connect_threshold", "max_connect_s"):
+        if key in strat:
+            kw[key] = _float(strat, key, f"{where}: [strategy]", positive=True)
+    for key in ("detection_delay", "limits_resolution"):
+        if key in strat:
+            kw[key] = _float(strat, key, f"{where}: [strategy]", nonneg=True)
+    for key in ("max_replans",):
+        if key in strat:
+            kw[key] = _int(strat, key, f"{where}: [strategy]", lo=0)
+    if "angles" in strat:
+        kw["angles"] = _int(strat, "angles", f"{where}: [strategy]", lo=2)
+    for key in ("rate", "kp", "kd", "kp_line", "kd_line"):
+        if key in ctrl:
+            kw[key] = _float(ctrl, key, f"{where}: [control]", positive=True)
+    if "duration" in sim:
+        kw["duration"] = _float(sim, "duration", f"{where}: [simulation]", positive=True)
+    if "substeps" in sim:
+        kw["substeps"] = _int(sim, "substeps", f"{where}: [simulation]")
+    if "stab_omega" in sim:
+        kw["stab_omega"] = _float(sim, "stab_omega", f"{where}: [simulation]", positive=True)
+    settings = Settings(**kw)
+    if settings.duration * settings.rate < 1 or settings.duration <= t_fail:
+        raise ConfigError(f"{where}: [simulation] duration must exceed the failure time "
+                          f"({t_fail} s)")  # fmt: skip
+    case = FailureCase(
+        r_fail=jnp.asarray(r_fail), v_fail=jnp.asarray(v_fail), t_fail=jnp.asarray(t_fail),
+        sp=jnp.asarray(sp), broken=jnp.asarray(broken - 1),
+    )  # fmt: skip
+    info = {"name": data.get("name", Path(where).stem), "description": data.get("description", ""),
+            "sp_source": sp_source, "broken_cable": broken}  # fmt: skip
+    return robot, case, settings, info
+
+
+def load_case(path: str | Path, overrides: list[str] | tuple[str, ...] = ()):
+    r"""Load a failure-case file (``docs/recovery.md``) with ``--set`` overrides; returns
+    ``(robot, case, settings, info)`` with ``info["text"]`` the file's text."""
+    data, text = read_toml(path)
+    data = apply_overrides(data, overrides, str(path))
+    if overrides:
+        text += "\n# --set overrides\n" + "".join(f"# {o}\n" for o in overrides)
+    robot, case, settings, info = case_from_dict(data, str(path), base_dir=Path(path).parent)
+    info["text"] = text
+    info["source"] = str(path)
+    return robot, case, settings, info

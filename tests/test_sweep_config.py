@@ -9,7 +9,8 @@ import pytest
 from jaxcable.config import ConfigError, apply_overrides, load_sweep, sweep_from_dict
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
-SHIPPED = sorted(p.name for p in SWEEPS.glob("*.toml"))
+# Sweep files; the failure cases (a [failure] table, jaxcable simulate) are tested elsewhere.
+SHIPPED = sorted(p.name for p in SWEEPS.glob("*.toml") if "[failure]" not in p.read_text())
 
 GOOD = """
 name = "t"

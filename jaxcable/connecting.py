@@ -1,0 +1,180 @@
+r"""The connecting path (paper section 3.1): turn the velocity towards the safe pose.
+
+Moving frame (eqs. 8-9): ``x'`` points from the end effector to the SP (the direction ``d``),
+``y'`` along the velocity component orthogonal to it (so ``v'_y >= 0`` and ``v'_z = 0``),
+``z' = x' x y'``. We build the orthonormal frame directly; it equals ``R = Rz Ry Rx`` of eq. 8.
+
+Two strategies give the total force ``f = S tau + m g`` (weight included) to apply:
+
+* :func:`connect_lp`: the LP of eq. 18, our reading (``shared/PAPER-NOTES.md``): maximise the
+  braking force ``-f'_y`` subject to ``f'_x >= 0``, ``f'_z = 0``, tension bounds, the broken
+  cable at zero and the torque rows of eq. 17 (``c = c0 + C tau`` at the current ``r``, ``v``,
+  with ``r'' = f/m``) within ``[c_min, c_max]``. With three live cables ``tau`` is an affine
+  function of ``(p, q) = (f'_x, f'_y)``, so it is a 2-D LP over 13 half-planes, solved exactly by
+  vertex enumeration (every pair of rows; fixed shape). Regulariser: ties in ``-f'_y`` are broken
+  towards the smallest ``f'_x`` (objective ``-f'_y - 1e-6 f'_x``): the least push towards the SP
+  that brakes as hard, which keeps the straight line's entry speed low.
+* :func:`connect_iterative`: the paper's real-time method of section 3.1.2. Rotate the frame
+  about ``z'`` by ``phi`` (90 deg first: ``x''`` opposes ``v'_y``), evaluate the largest force
+  along ``x''`` with tension bounds only (the "fast WEC": :func:`jaxcable.limits_kernel` with
+  ``actuator=False``), check the torques of eq. 17 at those tensions, and try smaller angles
+  (``angles`` steps down to 0 deg) until they hold. If no angle passes, the exact torque-aware
+  largest force along the first direction that has one is used (flagged ``ok=False``).
+
+Both return :class:`Connect`: the force, the tensions and whether the constraints could be met.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxcable._small import solve3
+from jaxcable.limits import limits_kernel
+from jaxcable.robot import CableRobot
+
+__all__ = ["Connect", "moving_frame", "connect_lp", "connect_iterative", "live_indices"]
+
+#: Tie-break weight on f'_x in the LP objective (see the module docstring).
+TIE = 1e-6
+
+
+class Connect(NamedTuple):
+    r"""``force`` (3,) total force [N] (``m r'' = force``), ``tau`` (m,) tensions [N] (zero for
+    the broken cable), ``ok`` whether every constraint holds, ``angle`` the rotation used [rad]
+    (iterative; pi/2 for the LP)."""
+
+    force: jax.Array
+    tau: jax.Array
+    ok: jax.Array
+    angle: jax.Array
+
+
+def _unit(x, fallback):
+    n2 = jnp.sum(x * x)
+    ok = n2 > 1e-30
+    n = jnp.sqrt(jnp.where(ok, n2, 1.0))
+    return jnp.where(ok, x / n, fallback), jnp.where(ok, n, 0.0)
+
+
+def moving_frame(r, v, sp):
+    r"""``(x', y', z', v'_y)``: the frame of eqs. 8-9 and the unwanted speed ``v'_y >= 0``."""
+    d, _ = _unit(sp - r, jnp.array([1.0, 0.0, 0.0], r.dtype))
+    vperp = v - jnp.dot(v, d) * d
+    # Any unit vector orthogonal to d when v is along d (v'_y = 0: nothing to brake).
+    helper = jnp.where(jnp.abs(d[2]) < 0.9, jnp.array([0.0, 0.0, 1.0]), jnp.array([1.0, 0, 0]))
+    other = jnp.cross(helper.astype(r.dtype), d)
+    other, _ = _unit(other, jnp.array([0.0, 1.0, 0.0], r.dtype))
+    y, vy = _unit(vperp, other)
+    return d, y, jnp.cross(d, y), vy
+
+
+def live_indices(m: int, broken) -> jax.Array:
+    """Indices of the ``m - 1`` live cables (``broken`` may be traced)."""
+    j = jnp.arange(m - 1)
+    return j + (j >= broken)
+
+
+def _live_data(robot: CableRobot, r, v, broken):
+    m = robot.n_cables
+    if m - 1 != 3:
+        raise ValueError(
+            f"connect_lp: the exact connecting-path LP handles 3 live cables (a 4-cable robot "
+            f"with one broken); this robot has {m} cables. Use the iterative strategy."
+        )
+    idx = live_indices(m, broken)
+    vec = robot.anchors[idx] - r[None, :]
+    length = jnp.sqrt(jnp.sum(vec * vec, axis=1))
+    u = vec / length[:, None]  # (3 live, 3): rows u_l (eq. 1)
+    par = {f: getattr(robot, f)[idx] for f in ("tau_min", "tau_max", "rho", "jm", "b", "c_min",
+                                                "c_max")}  # fmt: skip
+    k = par["jm"] / par["rho"]
+    uv = u @ v
+    udot_v = -(jnp.sum(v * v) - uv * uv) / length  # u'.v (eq. 13)
+    kappa = k * udot_v + par["b"] / par["rho"] * uv  # c = -k u.r'' - kappa - rho tau (eq. 7)
+    return idx, u, par, k, kappa
+
+
+def _tensions(u, rhs):
+    """``tau`` with ``S tau = rhs`` for the 3 live cables (``S`` has columns ``u_l``)."""
+    return solve3(u.T, rhs)
+
+
+def connect_lp(robot: CableRobot, r, v, sp, broken, *, actuator: bool = True) -> Connect:
+    r"""The connecting-path LP (eq. 18, our reading) at one state; see the module docstring."""
+    d, y, _, _ = moving_frame(r, v, sp)
+    idx, u, par, k, kappa = _live_data(robot, r, v, broken)
+    mg = robot.mass * robot.gravity
+    tg, td, ty = _tensions(u, -mg), _tensions(u, d), _tensions(u, y)
+    # Rows alpha p + beta q <= gamma over (p, q) = (f.x', f.y').
+    ud, uy = u @ d, u @ y
+    rows = [
+        (td, ty, par["tau_max"] - tg),
+        (-td, -ty, tg - par["tau_min"]),
+    ]
+    if actuator:
+        # c = -(k/m) u.f - kappa - rho tau, affine in (p, q).
+        cp = -(k / robot.mass) * ud - par["rho"] * td
+        cq = -(k / robot.mass) * uy - par["rho"] * ty
+        c0 = -kappa - par["rho"] * tg
+        rows += [(cp, cq, par["c_max"] - c0), (-cp, -cq, c0 - par["c_min"])]
+    alpha = jnp.concatenate([x[0] for x in rows] + [jnp.array([-1.0], r.dtype)])
+    beta = jnp.concatenate([x[1] for x in rows] + [jnp.array([0.0], r.dtype)])
+    gamma = jnp.concatenate([x[2] for x in rows] + [jnp.array([0.0], r.dtype)])
+    n = alpha.shape[0]
+    i, j = jnp.triu_indices(n, k=1)
+    det = alpha[i] * beta[j] - alpha[j] * beta[i]
+    scale = jnp.sqrt((alpha[i] ** 2 + beta[i] ** 2) * (alpha[j] ** 2 + beta[j] ** 2))
+    good = jnp.abs(det) > 1e-12 * scale
+    det_s = jnp.where(good, det, 1.0)  # safe: no inf/NaN in unselected vertices (gradients)
+    p = (gamma[i] * beta[j] - gamma[j] * beta[i]) / det_s
+    q = (alpha[i] * gamma[j] - alpha[j] * gamma[i]) / det_s
+    slack = gamma[None, :] - alpha[None, :] * p[:, None] - beta[None, :] * q[:, None]
+    tol = 1e-9 * (1.0 + jnp.abs(gamma))[None, :]
+    feasible = good & jnp.all(slack >= -tol, axis=1)
+    score = jnp.where(feasible, -q - TIE * p, -jnp.inf)
+    best = jnp.argmax(score)
+    ok = jnp.any(feasible)
+    pb, qb = jnp.where(ok, p[best], 0.0), jnp.where(ok, q[best], 0.0)
+    force = jnp.where(ok, pb * d + qb * y, 0.0 * d)
+    tau_live = tg + pb * td + qb * ty
+    tau = jnp.zeros(robot.n_cables, r.dtype).at[idx].set(jnp.where(ok, tau_live, 0.0))
+    return Connect(force=force, tau=tau, ok=ok, angle=jnp.asarray(jnp.pi / 2, r.dtype))
+
+
+def connect_iterative(
+    robot: CableRobot, r, v, sp, broken, *, angles: int = 7, actuator: bool = True
+) -> Connect:
+    r"""The paper's real-time connecting path (section 3.1.2); see the module docstring.
+
+    ``angles`` (static): the rotations tried, ``pi/2 (1 - j/(angles-1))`` for ``j = 0..``."""
+    if angles < 2:
+        raise ValueError(f"angles: expected at least 2 rotations to try, got {angles}")
+    d, y, _, _ = moving_frame(r, v, sp)
+    idx, u, par, k, kappa = _live_data(robot, r, v, broken)
+    phi = (jnp.pi / 2) * (1.0 - jnp.arange(angles, dtype=r.dtype) / (angles - 1))
+    dirs = jnp.cos(phi)[:, None] * d[None, :] - jnp.sin(phi)[:, None] * y[None, :]
+    b = jnp.asarray(broken)
+    fast = jax.vmap(lambda dd: limits_kernel(robot, r, dd, v, b, actuator=False))(dirs)
+    exact = jax.vmap(lambda dd: limits_kernel(robot, r, dd, v, b, actuator=True))(dirs)
+    mg = robot.mass * robot.gravity
+    a = jnp.where(fast.feasible, fast.a_max, 0.0)
+    force = robot.mass * a[:, None] * dirs
+    tau = jax.vmap(lambda f: _tensions(u, f - mg))(force)  # (angles, 3)
+    c = -(k / robot.mass)[None, :] * (force @ u.T) - kappa[None, :] - par["rho"][None, :] * tau
+    tol = 1e-9 * (1.0 + jnp.abs(par["c_min"]))
+    torque_ok = jnp.all((c >= par["c_min"] - tol) & (c <= par["c_max"] + tol), axis=1)
+    passed = fast.feasible & (fast.a_max > 0) & (torque_ok if actuator else True)
+    first = jnp.argmax(passed)
+    ok = jnp.any(passed)
+    # Fallback: the torque-aware largest force along the first direction that has one.
+    fb_ok = exact.feasible & (exact.a_max > 0)
+    fb = jnp.argmax(fb_ok)
+    a_fb = jnp.where(fb_ok[fb], exact.a_max[fb], 0.0)
+    f_fb = robot.mass * a_fb * dirs[fb]
+    f = jnp.where(ok, force[first], f_fb)
+    tau_live = _tensions(u, f - mg)
+    tau_all = jnp.zeros(robot.n_cables, r.dtype).at[idx].set(tau_live)
+    return Connect(force=f, tau=tau_all, ok=ok, angle=jnp.where(ok, phi[first], phi[fb]))

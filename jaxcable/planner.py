@@ -1,0 +1,254 @@
+r"""The straight-line path to the safe pose (paper sections 3.2-3.3), as an online planner.
+
+Along the line from its start ``r_L`` towards the SP (unit direction ``d``, length ``L``) the
+progress is ``s = (r - r_L) . d`` and the speed ``s' = v . d``. The motion law is the
+fifth-degree polynomial of eq. 23 from ``(s, s', s'') = (0, v0, a0)`` to ``(L, 0, 0)`` in a time
+``T``. As the paper says, ``a0`` is the largest acceleration allowed at half the distance, and
+``T`` is the duration of the "accelerate at ``a0``, then brake at ``-a0``" law over ``L``
+(:func:`bang_bang_time`).
+
+"Firstly" (the paper's word): :func:`line_plan_checked` then tests the law against the limits at
+``samples`` points (at the law's own position and speed) and, if it violates them, lengthens
+``T`` step by step (``T_bb (1 + 0.15 j)``, ``j < candidates``; ``a0`` clipped into the limits at
+the start) and keeps the first law that respects them: our reading of "firstly set", which the
+paper does not spell out. If none does, the first law is used and the scenarios below handle
+it.
+
+The acceleration limits ``[lo, hi]`` along ``d`` (:func:`jaxcable.limits_kernel`) depend on the
+position and the velocity. The planner evaluates them at every control step at the *measured*
+speed along ``d`` and at the measured position rounded down along the line to
+``resolution`` (0: the position itself; the paper's "resolution" of Fig. 8), and runs the three
+scenarios of Fig. 4 as a state machine (:class:`LineState`, updated by :func:`line_step`):
+
+* mode ``FOLLOW``: command the polynomial's acceleration (plus feedback on its position and
+  speed). If it stays within the limits to the end, that is scenario 1. A command above ``hi``
+  is clipped to ``hi``.
+* a command below ``lo`` switches to mode ``BRAKE``: the acceleration is ``lo`` (the strongest
+  braking allowed there) until the point ``P`` where braking at the constant ``lo(P)`` stops the
+  end effector exactly at the SP (``s'^2 / (2 |lo|) >= L - s``); from ``P`` a new polynomial
+  reaches the SP in ``2 (L - s) / s'``, the time of that constant-deceleration stop
+  (scenario 2). That last polynomial (mode ``FINAL``) is followed with its command clipped to
+  the limits: it is not re-planned (the paper: it follows a feasible constant-deceleration law).
+* if the SP is passed while braking, mode ``OVERSHOOT`` keeps braking at ``lo`` until the end
+  effector stops, then plans a new line from there back to the SP (scenario 3), at most
+  ``max_replans`` times; the scenario recorded is the worst one met.
+
+Where no braking is possible (``lo >= 0``) the end effector cannot stop on the line: the state
+machine keeps ``lo`` and the rollout reports the SP not reached, never an exception.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+__all__ = [
+    "quintic",
+    "quintic_eval",
+    "bang_bang_time",
+    "LineState",
+    "line_plan",
+    "line_step",
+    "FOLLOW",
+    "BRAKE",
+    "OVERSHOOT",
+    "FINAL",
+    "line_plan_checked",
+]
+
+FOLLOW, BRAKE, OVERSHOOT, FINAL = 0, 1, 2, 3
+#: A final polynomial that ends further than this past the SP [m] counts as an overshoot.
+OVERSHOOT_TOL = 5e-3
+#: Smallest a0 [m/s^2] used to size T when the limit at half distance is not positive.
+A0_FLOOR = 0.1
+
+
+def quintic(x0, v0, a0, xT, T):
+    r"""Coefficients ``c_0..c_5`` of ``x(t) = sum c_k t^k`` with ``x(0), x'(0), x''(0) = x0,
+    v0, a0`` and ``x(T), x'(T), x''(T) = xT, 0, 0`` (eq. 23)."""
+    h = xT - x0
+    T2 = T * T
+    T3 = T2 * T
+    c3 = (20 * h - (12 * v0) * T - (3 * a0) * T2) / (2 * T3)
+    c4 = (-30 * h + (16 * v0) * T + (3 * a0) * T2) / (2 * T3 * T)
+    c5 = (12 * h - (6 * v0) * T - a0 * T2) / (2 * T3 * T2)
+    return jnp.stack([x0, v0, a0 / 2, c3, c4, c5])
+
+
+def quintic_eval(c, t):
+    r"""``(x, x', x'')`` of the polynomial ``c`` at time ``t``."""
+    x = c[0] + t * (c[1] + t * (c[2] + t * (c[3] + t * (c[4] + t * c[5]))))
+    v = c[1] + t * (2 * c[2] + t * (3 * c[3] + t * (4 * c[4] + t * 5 * c[5])))
+    a = 2 * c[2] + t * (6 * c[3] + t * (12 * c[4] + t * 20 * c[5]))
+    return x, v, a
+
+
+def bang_bang_time(L, v0, a):
+    r"""Duration of "accelerate at ``a`` then brake at ``-a``" from speed ``v0`` to rest over
+    the distance ``L`` (``a > 0``); if even braking at once overshoots (``v0^2/2a > L``), the
+    constant-deceleration stop ``2 L / v0``."""
+    a = jnp.maximum(a, A0_FLOOR)
+    disc = jnp.maximum(v0 * v0 / 2 + a * L, 0.0)
+    t1 = (-v0 + jnp.sqrt(disc)) / a
+    v_safe = jnp.where(v0 > 1e-9, v0, 1.0)
+    return jnp.where(t1 >= 0, 2 * t1 + v0 / a, 2 * L / v_safe)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LineState:
+    r"""The planner's state: the line (``origin`` (3,), unit ``d`` (3,), ``length``), the
+    current polynomial (``coeffs`` (6,) in ``s``, start time ``t0``, duration ``T``), the
+    ``mode``, the number of ``replans`` and the worst ``scenario`` (1, 2, 3) met."""
+
+    origin: jax.Array
+    d: jax.Array
+    length: jax.Array
+    coeffs: jax.Array
+    t0: jax.Array
+    T: jax.Array
+    mode: jax.Array
+    replans: jax.Array
+    scenario: jax.Array
+
+
+def line_plan(r, v, sp, t, a0, *, replans=0, scenario=1) -> LineState:
+    r"""A new line from ``r`` to ``sp`` and its polynomial from the speed ``v . d`` with the
+    initial acceleration ``a0`` (the limit at half distance; the caller evaluates it)."""
+    vec = sp - r
+    n2 = jnp.sum(vec * vec)
+    length = jnp.sqrt(jnp.where(n2 > 0, n2, 1.0)) * (n2 > 0)
+    d = jnp.where(n2 > 0, vec / jnp.where(length > 0, length, 1.0), jnp.array([1.0, 0, 0]))
+    v0 = jnp.dot(v, d)
+    T = jnp.maximum(bang_bang_time(length, v0, a0), 1e-3)
+    zero = jnp.zeros((), r.dtype)
+    coeffs = quintic(zero, v0, a0, length, T)
+    return LineState(
+        origin=r, d=d, length=length, coeffs=coeffs, t0=jnp.asarray(t, r.dtype), T=T,
+        mode=jnp.asarray(FOLLOW), replans=jnp.asarray(replans), scenario=jnp.asarray(scenario),
+    )  # fmt: skip
+
+
+def line_plan_checked(limits_fn, r, v, sp, t, *, candidates=12, samples=24, replans=0,
+                      scenario=1) -> tuple[LineState, jax.Array]:
+    r""":func:`line_plan` with the limits test and the search over ``T`` of the module
+    docstring. ``limits_fn(r, d, v) -> (lo, hi)`` gives the limits along ``d`` (NaN where
+    infeasible). Returns ``(state, feasible)``: whether the chosen law respects the limits."""
+    vec = sp - r
+    dist = jnp.sqrt(jnp.maximum(jnp.sum(vec * vec), 1e-30))
+    d = vec / dist
+    lo0, hi0 = limits_fn(r, d, v)
+    _, a_mid = limits_fn(0.5 * (r + sp), d, v)
+    a0 = jnp.where(jnp.isfinite(a_mid), a_mid, A0_FLOOR)
+    a0 = jnp.where(jnp.isfinite(lo0), jnp.clip(a0, lo0, jnp.maximum(hi0, lo0)), a0)
+    base = line_plan(r, v, sp, t, a0, replans=replans, scenario=scenario)
+    factors = 1.0 + 0.15 * jnp.arange(candidates, dtype=r.dtype)
+    frac = jnp.linspace(0.0, 1.0, samples, dtype=r.dtype)
+
+    def check(f):
+        T = base.T * f
+        c = quintic(jnp.zeros((), r.dtype), jnp.dot(v, base.d), a0, base.length, T)
+        x, xv, xa = quintic_eval(c, frac * T)
+        pts = base.origin[None, :] + x[:, None] * base.d[None, :]
+        lo, hi = jax.vmap(lambda p, s_: limits_fn(p, base.d, s_ * base.d))(pts, xv)
+        ok = jnp.isfinite(lo) & (xa >= lo - 1e-6) & (xa <= hi + 1e-6)
+        return jnp.all(ok), c, T
+
+    oks, cs, Ts = jax.vmap(check)(factors)
+    k = jnp.argmax(oks)
+    found = jnp.any(oks)
+    state = dataclasses.replace(
+        base, coeffs=jnp.where(found, cs[k], base.coeffs), T=jnp.where(found, Ts[k], base.T)
+    )
+    return state, found
+
+
+def line_step(state: LineState, r, v, t, sp, limits_fn, *, resolution, kp, kd, max_replans,
+              candidates=12, samples=24):
+    r"""One control step along the line.
+
+    Args:
+        state: the planner state.
+        r, v: measured position and velocity (3,).
+        t: time [s].
+        sp: the safe pose.
+        limits_fn: ``(r, d, v) -> (lo, hi)``, the acceleration limits along ``d``.
+        resolution: positions are rounded down along the line to this step [m] for the limits
+            (0: exact).
+        kp, kd: feedback gains on the polynomial's position and speed [1/s^2, 1/s].
+        max_replans: static bound on new polynomials; candidates, samples: of
+            :func:`line_plan_checked` (static).
+
+    Returns:
+        ``(new_state, a_along, done, lo, hi)``: the commanded acceleration along ``state.d``,
+        whether the line is finished (the polynomial's time is over), and the limits used.
+    """
+    s = jnp.dot(r - state.origin, state.d)
+    s_q = jnp.where(resolution > 0,
+                    jnp.floor(s / jnp.where(resolution > 0, resolution, 1.0)) * resolution, s)
+    lo, hi = limits_fn(r + (s_q - s) * state.d, state.d, v)
+    sv = jnp.dot(v, state.d)
+    feasible = jnp.isfinite(lo) & jnp.isfinite(hi)
+    lo_ = jnp.where(feasible, lo, 0.0)
+    hi_ = jnp.where(feasible, hi, 0.0)
+    tau = jnp.clip(t - state.t0, 0.0, state.T)
+    x, xv, xa = quintic_eval(state.coeffs, tau)
+    a_des = xa + kp * (x - s) + kd * (xv - sv)
+    remaining = state.length - s
+
+    follow = state.mode == FOLLOW
+    final = state.mode == FINAL
+    brake = state.mode == BRAKE
+    over = state.mode == OVERSHOOT
+    too_low = feasible & (a_des < lo_)
+    # FOLLOW -> BRAKE when the law asks for more braking than allowed.
+    start_brake = follow & too_low
+    braking = brake | start_brake
+    # BRAKE: the point P (constant braking at lo stops at the SP) -> new polynomial.
+    sv_safe = jnp.where(sv > 1e-9, sv, 1.0)
+    lo_safe = jnp.where(lo_ < -1e-9, lo_, -1.0)
+    at_p = braking & (lo_ < -1e-9) & (sv > 1e-9) & (remaining > 0)
+    at_p = at_p & (sv * sv / (2 * -lo_safe) >= remaining)
+    t_stop = 2 * remaining / sv_safe
+    new_p = quintic(s, sv, lo_, state.length, jnp.maximum(t_stop, 1e-3))
+    passed = ((braking & ~at_p) & (remaining <= 0)) | (final & (remaining < -OVERSHOOT_TOL) & (sv > 0))
+    # OVERSHOOT: brake until stopped, then a new line back to the SP.
+    stopped = (over | passed) & (sv <= 0)
+    can_replan = state.replans < max_replans
+    def plan_back():
+        return line_plan_checked(limits_fn, r, v * 0, sp, t, candidates=candidates,
+                                 samples=samples, replans=state.replans + 1,
+                                 scenario=jnp.maximum(state.scenario, 3))[0]  # fmt: skip
+
+
+    mode = jnp.where(start_brake, BRAKE, state.mode)
+    mode = jnp.where(at_p, FINAL, mode)
+    mode = jnp.where(passed, OVERSHOOT, mode)
+    scenario = jnp.where(start_brake | braking, jnp.maximum(state.scenario, 2), state.scenario)
+    scenario = jnp.where(passed | over, jnp.maximum(scenario, 3), scenario)
+    coeffs = jnp.where(at_p, new_p, state.coeffs)
+    new_state = dataclasses.replace(
+        state,
+        coeffs=coeffs,
+        t0=jnp.where(at_p, t, state.t0),
+        T=jnp.where(at_p, jnp.maximum(t_stop, 1e-3), state.T),
+        mode=mode,
+        scenario=scenario,
+        replans=state.replans + at_p.astype(state.replans.dtype),
+    )
+    replan_back = stopped & can_replan
+    new_state = jax.lax.cond(replan_back, plan_back, lambda: new_state)
+    a_follow = jnp.where(feasible, jnp.minimum(a_des, hi_), a_des)
+    a_along = jnp.where(follow & ~too_low, a_follow, lo_)
+    a_along = jnp.where(final, jnp.clip(a_des, lo_, jnp.maximum(hi_, lo_)), a_along)
+    # No admissible acceleration here (an infeasible point): nothing can respect the limits;
+    # the law's command is used and the caller counts the step (``lo`` is NaN).
+    a_along = jnp.where(~feasible & (follow | final), a_des, a_along)
+    a_along = jnp.where(at_p, quintic_eval(new_p, 0.0)[2], a_along)
+    # A new law from rest: its own initial acceleration (within the limits by construction).
+    a_along = jnp.where(replan_back, 2.0 * new_state.coeffs[2], a_along)
+    settled = (new_state.mode == FOLLOW) | (new_state.mode == FINAL)
+    done = settled & (t - new_state.t0 >= new_state.T)
+    return new_state, a_along, done, lo, hi

@@ -1,0 +1,70 @@
+r"""Static equilibrium, the residual workspace after a failure, and the safe pose (section 3).
+
+A position is in static equilibrium when tensions exist with ``S tau + m g = 0``: within
+``[tau_min, tau_max]`` (``bounded=True``, what the robot can hold), or merely ``tau >= 0`` (the
+static equilibrium workspace, SEW, of the paper, ``bounded=False``), the broken cable at zero.
+We test it with the exact limits kernel: zero acceleration is admissible along any direction
+(``a_min <= 0 <= a_max`` along z with tension rows only).
+
+The paper's safe pose: at a chosen height, the barycentre of the horizontal slice of the
+residual SEW. With the paper's anchors and cable 3 broken the slice at z = 0.3 m is the
+triangle under the three remaining anchors, barycentre about (0.80, 0.53) m, not the paper's
+(0.55, 0.6) (``shared/PAPER-NOTES.md``): both are supported (an explicit safe pose is checked
+with :func:`static_equilibrium`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxcable.limits import accel_limits
+from jaxcable.robot import CableRobot
+
+__all__ = ["static_equilibrium", "slice_mask", "slice_barycentre"]
+
+#: Stand-in for an unbounded upper tension in the SEW test [multiples of m |g|]: far above any
+#: tension a static pose needs, small enough to keep the kernel's rows well scaled.
+_UNBOUNDED = 1e6
+
+
+def _sew_robot(robot: CableRobot) -> CableRobot:
+    big = _UNBOUNDED * robot.mass * jnp.sqrt(jnp.sum(robot.gravity**2))
+    return robot.replace(tau_min=jnp.zeros_like(robot.tau_min), tau_max=robot.tau_max * 0 + big)
+
+
+def static_equilibrium(robot: CableRobot, r, broken=None, *, bounded: bool = True) -> jax.Array:
+    r"""Whether each position ``r`` ``(..., 3)`` is in static equilibrium (bool ``(...)``);
+    ``broken`` is a 0-based cable index or None."""
+    rob = robot if bounded else _sew_robot(robot)
+    r = jnp.asarray(r)
+    up = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0], r.dtype), r.shape)
+    lim = accel_limits(rob, r, up, broken=broken, actuator=False)
+    tol = 1e-9
+    return lim.feasible & (lim.a_min <= tol) & (lim.a_max >= -tol)
+
+
+def slice_mask(robot: CableRobot, z: float, broken=None, *, n: int = 241, bounded: bool = False):
+    r"""The horizontal slice at height ``z`` of the (residual) workspace over the anchors'
+    bounding box, ``n`` points along x (y in proportion). Returns ``(xs, ys, mask)`` with
+    ``mask[i, j]`` for ``(xs[i], ys[j])``."""
+    a = np.asarray(robot.anchors)
+    lo, hi = a.min(axis=0), a.max(axis=0)
+    ny = max(int(round(n * (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-12))), 2)
+    xs, ys = np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], ny)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    r = np.stack([X, Y, np.full_like(X, z)], axis=-1)
+    return xs, ys, np.asarray(static_equilibrium(robot, r, broken, bounded=bounded))
+
+
+def slice_barycentre(robot: CableRobot, z: float, broken=None, *, n: int = 241,
+                     bounded: bool = False) -> np.ndarray:  # fmt: skip
+    r"""The safe pose of the paper: ``(x, y, z)`` with ``x, y`` the barycentre of the slice at
+    ``z`` (:func:`slice_mask`, area-weighted on the grid). Raises ``ValueError`` if the slice is
+    empty."""
+    xs, ys, mask = slice_mask(robot, z, broken, n=n, bounded=bounded)
+    if not mask.any():
+        raise ValueError(f"z = {z}: the residual workspace has no point at this height")
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    return np.array([X[mask].mean(), Y[mask].mean(), z])
