@@ -119,7 +119,9 @@ def _parser() -> argparse.ArgumentParser:
             "line to the safe pose, hold."
         ),
     )
-    sm.add_argument("config", metavar="CASE", help="failure-case TOML (e.g. sweeps/paper_case.toml)")
+    sm.add_argument(
+        "config", metavar="CASE", help="failure-case TOML (e.g. sweeps/paper_case.toml)"
+    )
     sm.add_argument("--out", metavar="STORE", help="write the time series (xarray Zarr store)")
     sm.add_argument("--summary-json", action="store_true", help="print the summary as one JSON")
     sm.add_argument(

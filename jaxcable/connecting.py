@@ -165,7 +165,8 @@ def connect_iterative(
     tau = jax.vmap(lambda f: _tensions(u, f - mg))(force)  # (angles, 3)
     c = -(k / robot.mass)[None, :] * (force @ u.T) - kappa[None, :] - par["rho"][None, :] * tau
     tol = 1e-9 * (1.0 + jnp.abs(par["c_min"]))
-    torque_ok = jnp.all((c >= par["c_min"] - tol) & (c <= par["c_max"] + tol), axis=1)
+    lo_c, hi_c = (par["c_min"] - tol)[None, :], (par["c_max"] + tol)[None, :]
+    torque_ok = jnp.all((c >= lo_c) & (c <= hi_c), axis=1)
     passed = fast.feasible & (fast.a_max > 0) & (torque_ok if actuator else True)
     first = jnp.argmax(passed)
     ok = jnp.any(passed)

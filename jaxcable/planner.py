@@ -8,11 +8,10 @@ fifth-degree polynomial of eq. 23 from ``(s, s', s'') = (0, v0, a0)`` to ``(L, 0
 (:func:`bang_bang_time`).
 
 "Firstly" (the paper's word): :func:`line_plan_checked` then tests the law against the limits at
-``samples`` points (at the law's own position and speed) and, if it violates them, lengthens
-``T`` step by step (``T_bb (1 + 0.15 j)``, ``j < candidates``; ``a0`` clipped into the limits at
-the start) and keeps the first law that respects them: our reading of "firstly set", which the
-paper does not spell out. If none does, the first law is used and the scenarios below handle
-it.
+``samples`` points (at the law's own position and speed) and, if it violates them, tries longer
+``T`` and gentler ``a0`` and keeps the fastest law that respects them: our reading of "firstly
+set", which the paper does not spell out. If none does, the first law is used and the
+scenarios below handle it.
 
 The acceleration limits ``[lo, hi]`` along ``d`` (:func:`jaxcable.limits_kernel`) depend on the
 position and the velocity. The planner evaluates them at every control step at the *measured*
@@ -61,6 +60,15 @@ __all__ = [
 FOLLOW, BRAKE, OVERSHOOT, FINAL = 0, 1, 2, 3
 #: A final polynomial that ends further than this past the SP [m] counts as an overshoot.
 OVERSHOOT_TOL = 5e-3
+#: The point P: a constant deceleration of sv^2 / (2 D) would stop at the SP; the paper's new
+#: polynomial from P (starting at the braking limit lo, lasting 2 D / sv) has its deepest
+#: deceleration within lo only if |lo| >= 1.4 sv^2 / (2 D) (with exactly sv^2/(2D) it would dip
+#: to 1.375 times the limit: a(tau) = (sv/T)(-1 + 3 tau - 12 tau^2 + 10 tau^3)). We therefore
+#: take P where P_MARGIN sv^2 / (2 D) <= |lo|: a deviation that makes the paper's claim that the
+#: last section is feasible true for constant limits.
+P_MARGIN = 1.4
+#: Added to the longest candidate duration of :func:`line_plan_checked` [s].
+T_EXTRA = 2.0
 #: Smallest a0 [m/s^2] used to size T when the limit at half distance is not positive.
 A0_FLOOR = 0.1
 
@@ -131,42 +139,80 @@ def line_plan(r, v, sp, t, a0, *, replans=0, scenario=1) -> LineState:
     )  # fmt: skip
 
 
-def line_plan_checked(limits_fn, r, v, sp, t, *, candidates=12, samples=24, replans=0,
-                      scenario=1) -> tuple[LineState, jax.Array]:
-    r""":func:`line_plan` with the limits test and the search over ``T`` of the module
-    docstring. ``limits_fn(r, d, v) -> (lo, hi)`` gives the limits along ``d`` (NaN where
-    infeasible). Returns ``(state, feasible)``: whether the chosen law respects the limits."""
+def line_plan_checked(
+    limits_fn, r, v, sp, t, *, candidates=10, samples=16, replans=0, scenario=1
+) -> tuple[LineState, jax.Array]:
+    r""":func:`line_plan` with the limits test and the search of the module docstring.
+    ``limits_fn(r, d, v) -> (lo, hi)`` gives the limits along ``d`` (NaN where infeasible).
+
+    Candidates: ``a0`` in (the paper's limit at half distance, half of it, 0, the strongest
+    braking at the start), each clipped into the start's limits, times ``candidates`` values of
+    ``T`` spaced geometrically from ``T_bb`` (the bang-bang time of the paper's ``a0``) to three
+    times the longer of ``T_bb`` and the constant-deceleration stop ``2 L / v0``, plus
+    ``T_EXTRA`` (so that starts from rest, where ``T_bb`` is short, get slow laws too). The shortest
+    ``T`` whose law respects the limits at ``samples`` points wins (ties: the earlier ``a0``).
+    Returns ``(state, feasible)``; if no candidate is feasible, the state starts in mode
+    ``BRAKE`` (the acceleration at its lower limit) with the paper's first law kept for
+    reference."""
     vec = sp - r
     dist = jnp.sqrt(jnp.maximum(jnp.sum(vec * vec), 1e-30))
     d = vec / dist
     lo0, hi0 = limits_fn(r, d, v)
     _, a_mid = limits_fn(0.5 * (r + sp), d, v)
     a0 = jnp.where(jnp.isfinite(a_mid), a_mid, A0_FLOOR)
-    a0 = jnp.where(jnp.isfinite(lo0), jnp.clip(a0, lo0, jnp.maximum(hi0, lo0)), a0)
-    base = line_plan(r, v, sp, t, a0, replans=replans, scenario=scenario)
-    factors = 1.0 + 0.15 * jnp.arange(candidates, dtype=r.dtype)
+    start_ok = jnp.isfinite(lo0)
+
+    def clip(a):
+        return jnp.where(start_ok, jnp.clip(a, lo0, jnp.maximum(hi0, lo0)), a)
+
+    base = line_plan(r, v, sp, t, clip(a0), replans=replans, scenario=scenario)
+    a0s = jnp.stack([clip(a0), clip(0.5 * a0), clip(0.0 * a0), jnp.where(start_ok, lo0, 0.0)])
+    v0 = jnp.dot(v, base.d)
+    t_stop = jnp.where(v0 > 1e-6, 2 * base.length / jnp.where(v0 > 1e-6, v0, 1.0), base.T)
+    t_hi = 3.0 * jnp.maximum(base.T, t_stop) + T_EXTRA
+    Ts = base.T * (t_hi / base.T) ** (jnp.arange(candidates, dtype=r.dtype) / (candidates - 1))
     frac = jnp.linspace(0.0, 1.0, samples, dtype=r.dtype)
 
-    def check(f):
-        T = base.T * f
-        c = quintic(jnp.zeros((), r.dtype), jnp.dot(v, base.d), a0, base.length, T)
+    def check(a_init, T):
+        c = quintic(jnp.zeros((), r.dtype), v0, a_init, base.length, T)
         x, xv, xa = quintic_eval(c, frac * T)
         pts = base.origin[None, :] + x[:, None] * base.d[None, :]
         lo, hi = jax.vmap(lambda p, s_: limits_fn(p, base.d, s_ * base.d))(pts, xv)
         ok = jnp.isfinite(lo) & (xa >= lo - 1e-6) & (xa <= hi + 1e-6)
-        return jnp.all(ok), c, T
+        # A law that passes the SP and comes back is not a stop at the SP (scenario 3).
+        ok = ok & (x <= base.length + 1e-6)
+        return jnp.all(ok), c
 
-    oks, cs, Ts = jax.vmap(check)(factors)
-    k = jnp.argmax(oks)
+    oks, cs = jax.vmap(lambda a: jax.vmap(lambda T: check(a, T))(Ts))(a0s)  # (4, candidates)
     found = jnp.any(oks)
+    # Shortest feasible T first, then the earlier a0 (flat index: T-major order).
+    flat = jnp.argmax(oks.T.reshape(-1))
+    j, i = flat // a0s.shape[0], flat % a0s.shape[0]
+    # No admissible law: start braking at the limit (mode BRAKE, the paper's "set equal to the
+    # minimum limit"), then P or the overshoot, rather than the paper's first law.
     state = dataclasses.replace(
-        base, coeffs=jnp.where(found, cs[k], base.coeffs), T=jnp.where(found, Ts[k], base.T)
-    )
+        base, coeffs=jnp.where(found, cs[i, j], base.coeffs), T=jnp.where(found, Ts[j], base.T),
+        mode=jnp.where(found, FOLLOW, BRAKE),
+        scenario=jnp.where(found, base.scenario, jnp.maximum(base.scenario, 2)),
+    )  # fmt: skip
     return state, found
 
 
-def line_step(state: LineState, r, v, t, sp, limits_fn, *, resolution, kp, kd, max_replans,
-              candidates=12, samples=24):
+def line_step(
+    state: LineState,
+    r,
+    v,
+    t,
+    sp,
+    limits_fn,
+    *,
+    resolution,
+    kp,
+    kd,
+    max_replans,
+    candidates=12,
+    samples=24,
+):
     r"""One control step along the line.
 
     Args:
@@ -186,8 +232,9 @@ def line_step(state: LineState, r, v, t, sp, limits_fn, *, resolution, kp, kd, m
         whether the line is finished (the polynomial's time is over), and the limits used.
     """
     s = jnp.dot(r - state.origin, state.d)
-    s_q = jnp.where(resolution > 0,
-                    jnp.floor(s / jnp.where(resolution > 0, resolution, 1.0)) * resolution, s)
+    s_q = jnp.where(
+        resolution > 0, jnp.floor(s / jnp.where(resolution > 0, resolution, 1.0)) * resolution, s
+    )
     lo, hi = limits_fn(r + (s_q - s) * state.d, state.d, v)
     sv = jnp.dot(v, state.d)
     feasible = jnp.isfinite(lo) & jnp.isfinite(hi)
@@ -206,22 +253,26 @@ def line_step(state: LineState, r, v, t, sp, limits_fn, *, resolution, kp, kd, m
     # FOLLOW -> BRAKE when the law asks for more braking than allowed.
     start_brake = follow & too_low
     braking = brake | start_brake
-    # BRAKE: the point P (constant braking at lo stops at the SP) -> new polynomial.
+    # BRAKE: the point P, from which a constant deceleration within the limit stops at the SP
+    # (with the margin P_MARGIN, see there) -> new polynomial over the time of that stop, 2D/sv.
     sv_safe = jnp.where(sv > 1e-9, sv, 1.0)
-    lo_safe = jnp.where(lo_ < -1e-9, lo_, -1.0)
-    at_p = braking & (lo_ < -1e-9) & (sv > 1e-9) & (remaining > 0)
-    at_p = at_p & (sv * sv / (2 * -lo_safe) >= remaining)
+    d_safe = jnp.where(remaining > 1e-9, remaining, 1.0)
+    at_p = braking & (lo_ < -1e-9) & (sv > 1e-9) & (remaining > 1e-9)
+    at_p = at_p & (P_MARGIN * sv * sv / (2 * d_safe) <= -lo_)
     t_stop = 2 * remaining / sv_safe
     new_p = quintic(s, sv, lo_, state.length, jnp.maximum(t_stop, 1e-3))
-    passed = ((braking & ~at_p) & (remaining <= 0)) | (final & (remaining < -OVERSHOOT_TOL) & (sv > 0))
-    # OVERSHOOT: brake until stopped, then a new line back to the SP.
-    stopped = (over | passed) & (sv <= 0)
+    passed = ((braking & ~at_p) & (remaining <= 0)) | (
+        final & (remaining < -OVERSHOOT_TOL) & (sv > 0)
+    )
+    # OVERSHOOT: brake until stopped, then a new line back to the SP (also when braking
+    # stopped short of the SP).
+    stopped = (over | passed | (braking & ~at_p)) & (sv <= 0)
     can_replan = state.replans < max_replans
+
     def plan_back():
         return line_plan_checked(limits_fn, r, v * 0, sp, t, candidates=candidates,
                                  samples=samples, replans=state.replans + 1,
                                  scenario=jnp.maximum(state.scenario, 3))[0]  # fmt: skip
-
 
     mode = jnp.where(start_brake, BRAKE, state.mode)
     mode = jnp.where(at_p, FINAL, mode)

@@ -143,3 +143,77 @@ class HighsLimits:
                 raise RuntimeError(f"highspy: {h.modelStatusToString(status)}")
             out.append(h.getSolution().col_value[n - 1])
         return out[0], out[1], True
+
+
+def lcp_tensions(robot: CableRobot, r, v, theta, omega, c, l0, alive, stab_omega,
+                 iterations: int = 20000) -> np.ndarray:  # fmt: skip
+    r"""The plant's cable tensions (:mod:`jaxcable.plant`) by projected Gauss-Seidel on the
+    LCP ``tau >= 0, A tau - b >= 0, tau . (A tau - b) = 0`` in NumPy (an independent method:
+    iterative, no enumeration). ``A`` is positive definite, so it converges to the solution."""
+    a = np.asarray(robot.anchors, float)
+    r, v = np.asarray(r, float), np.asarray(v, float)
+    rho, jm, b = (np.asarray(getattr(robot, k), float) for k in ("rho", "jm", "b"))
+    g = np.asarray(robot.gravity, float)
+    mass = float(robot.mass)
+    vec = a - r
+    length = np.linalg.norm(vec, axis=1)
+    u = vec / length[:, None]
+    ldot = -(u @ v)
+    gap = length - np.asarray(l0) - rho * np.asarray(theta)
+    gap_rate = ldot - rho * np.asarray(omega)
+    beta = -2 * stab_omega * gap_rate - stab_omega**2 * gap
+    q = -(u @ g) + (v @ v - ldot**2) / length - rho * (np.asarray(c) - b * np.asarray(omega)) / jm
+    rhs = q - beta
+    big_a = (u @ u.T) / mass + np.diag(rho**2 / jm)
+    from jaxcable.plant import SLACK_TOL
+
+    active = (np.asarray(alive) > 0) & (gap > -SLACK_TOL)
+    tau = np.zeros(len(a))
+    for _ in range(iterations):
+        for i in np.flatnonzero(active):
+            res = rhs[i] - big_a[i] @ tau + big_a[i, i] * tau[i]
+            tau[i] = max(0.0, res / big_a[i, i])
+    return tau
+
+
+def connect_lp_highs(robot: CableRobot, r, v, sp, broken: int, actuator: bool = True):
+    r"""The connecting-path LP of :func:`jaxcable.connecting.connect_lp` in tension space,
+    solved by HiGHS: ``max -f.y' - TIE f.x'`` s.t. ``f.x' >= 0``, ``f.z' = 0``, tension bounds,
+    the broken cable at zero, torque rows. Returns ``(force, tau)`` or None if infeasible."""
+    from scipy.optimize import linprog
+
+    from jaxcable.connecting import TIE, moving_frame
+
+    d, y, z, _ = (np.asarray(x) for x in moving_frame(*(np.asarray(x) for x in (r, v, sp))))
+    a = np.asarray(robot.anchors, float)
+    r, v = np.asarray(r, float), np.asarray(v, float)
+    vec = a - r
+    length = np.linalg.norm(vec, axis=1)
+    u = vec / length[:, None]
+    s = u.T
+    mass = float(robot.mass)
+    mg = mass * np.asarray(robot.gravity, float)
+    rho, jm, b = (np.asarray(getattr(robot, k), float) for k in ("rho", "jm", "b"))
+    k = jm / rho
+    uv = u @ v
+    kappa = k * (-(v @ v - uv**2) / length) + b / rho * uv
+    # c = -(k/m) u.(S tau + m g) - kappa - rho tau
+    big_c = -(k / mass)[:, None] * (u @ s) - np.diag(rho)
+    c0 = -(k / mass) * (u @ mg) - kappa
+    a_ub, b_ub = [-(d @ s)], [d @ mg]
+    if actuator:
+        for i in range(len(a)):
+            if i == broken:
+                continue
+            a_ub += [big_c[i], -big_c[i]]
+            b_ub += [robot.c_max[i] - c0[i], c0[i] - robot.c_min[i]]
+    bounds = [(0.0, 0.0) if i == broken else (float(robot.tau_min[i]), float(robot.tau_max[i]))
+              for i in range(len(a))]  # fmt: skip
+    res = linprog(y @ s + TIE * (d @ s), A_ub=np.array(a_ub, float), b_ub=np.array(b_ub, float),
+                  A_eq=(z @ s)[None, :], b_eq=[-(z @ mg)], bounds=bounds, method="highs",
+                  options={"primal_feasibility_tolerance": 1e-10})  # fmt: skip
+    if res.status == 2:
+        return None
+    if res.status != 0:
+        raise RuntimeError(f"linprog: {res.message}")
+    return s @ res.x + mg, res.x

@@ -314,7 +314,7 @@ def simulate(robot: CableRobot, case: FailureCase, settings: Settings = Settings
         st, (taus, tauts) = jax.lax.scan(sub, st, None, length=settings.substeps)
         live_after = failed & (alive_after > 0)
         tau_live = jnp.where(live_after[None, :], taus, jnp.nan)
-        bad = (tau_live < robot.tau_min - 0.5) | (tau_live > robot.tau_max + 0.5)
+        bad = (tau_live < robot.tau_min[None, :] - 0.5) | (tau_live > robot.tau_max[None, :] + 0.5)
         new = _Carry(
             plant=st, r_est=r_est, phase=phase, line=line, t_line=t_line, t_hold=t_hold,
             clipped=carry.clipped + clipped, saturated=carry.saturated + sat,
@@ -353,8 +353,8 @@ def simulate(robot: CableRobot, case: FailureCase, settings: Settings = Settings
         min_live_tension_N=last.min_tau,
         max_live_tension_N=last.max_tau,
         max_abs_torque_Nm=last.max_c,
-        limits_violated=(last.violations + last.saturated + last.infeasible
-                         + last.connect_failed) > 0,
+        limits_violated=(last.violations + last.saturated + last.infeasible + last.connect_failed)
+        > 0,
         tension_clipped_steps=last.clipped,
         torque_saturated_steps=last.saturated,
         plant_tension_violations=last.violations,

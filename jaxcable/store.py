@@ -301,6 +301,7 @@ def trajectory_dataset(robot, traj, summary, info: dict | None = None):
     # dtype; its order is in the attributes.
     coords = {"time": ("time", t, {"units": "s"}),
               "cable": ("cable", np.arange(1, m + 1), {"long_name": "cable (1-based)"})}  # fmt: skip
+
     def var(x, dims, units, long_name):  # noqa: E306
         return (dims, np.asarray(x), {"units": units, "long_name": long_name})
 

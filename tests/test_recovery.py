@@ -1,0 +1,377 @@
+"""The recovery strategy: plant (LCP tensions against an independent solver, slack, failure,
+integrator against a finer step, direct kinematics), connecting path (LP against HiGHS,
+feasible and infeasible; the iterative method's constraints), planner (quintic, the three
+scenarios on synthetic limits), the rollout (paper case quality bar, variants, vmap, grad
+against finite differences), case files and the CLI."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcable as jc
+from jaxcable import planner as pl
+from jaxcable.cli import main
+from jaxcable.config import ConfigError, load_case
+from jaxcable.connecting import connect_iterative, connect_lp, moving_frame
+from jaxcable.plant import plant_derivatives, plant_tensions, rest_state
+from jaxcable.reference import connect_lp_highs, lcp_tensions
+from jaxcable.simulate import FailureCase, Settings, line_rollout, simulate
+from jaxcable.workspace import slice_barycentre, static_equilibrium
+
+ROOT = Path(__file__).resolve().parent.parent
+SWEEPS = ROOT / "sweeps"
+SP = jnp.array([0.55, 0.6, 0.3])
+sim = jax.jit(simulate)
+
+
+# ------------------------------------------------------------------ workspace and safe pose
+
+
+def test_residual_workspace_and_barycentre(paper):
+    bary = slice_barycentre(paper, 0.3, 2)
+    np.testing.assert_allclose(bary[:2], [0.80, 0.53], atol=0.01)  # the notes' triangle
+    pts = np.array([[0.55, 0.6, 0.3], [0.8, 0.53, 0.3], [1.85, 0.55, 0.4], [2.3, 1.5, 0.3]])
+    assert static_equilibrium(paper, pts, 2).tolist() == [True, True, False, False]
+    assert bool(static_equilibrium(paper, pts[2], None))  # intact: holdable
+
+
+# ------------------------------------------------------------------ plant
+
+
+def test_static_hold_and_free_fall(paper):
+    r = jnp.array([1.2, 0.7, 0.3])
+    st, l0 = rest_state(paper, r, jnp.zeros(3))
+    s = jc.kinematics.structure_matrix(paper.anchors, r)
+    w = -paper.mass * paper.gravity
+    tau_star = 20.0 + jnp.linalg.pinv(s) @ (w - s @ jnp.full(4, 20.0))
+    ones = jnp.ones(4)
+    rdd, thdd, tau, taut = plant_derivatives(paper, st, -paper.rho * tau_star, l0, ones, 200.0)
+    np.testing.assert_allclose(tau, tau_star, rtol=1e-12)
+    np.testing.assert_allclose(rdd, 0.0, atol=1e-12)
+    # Pushing torques: every cable goes slack and the end effector falls freely.
+    rdd, _, tau, taut = plant_derivatives(paper, st, jnp.full(4, 2.0), l0, ones, 200.0)
+    np.testing.assert_allclose(rdd, paper.gravity, atol=1e-12)
+    assert float(jnp.max(tau)) == 0.0 and float(jnp.max(taut)) == 0.0
+
+
+def test_lcp_tensions_match_an_iterative_solver(paper):
+    rng = np.random.default_rng(3)
+    slack_cases = 0
+    for _ in range(60):
+        r = rng.uniform([0.3, 0.3, -0.2], [2.1, 1.3, 0.7])
+        v = rng.normal(size=3) * 0.8
+        st, l0 = rest_state(paper, jnp.asarray(r), jnp.asarray(v))
+        c = rng.uniform(-2.0, 0.6, size=4)
+        alive = (np.arange(4) != rng.integers(0, 5)).astype(float)  # sometimes all alive
+        tau, taut = plant_tensions(paper, st, jnp.asarray(c), l0, jnp.asarray(alive), 200.0)
+        ref = lcp_tensions(paper, r, v, st.theta, st.omega, c, l0, alive, 200.0)
+        np.testing.assert_allclose(tau, ref, atol=1e-7, rtol=1e-7)
+        assert np.all(np.asarray(tau) >= 0) and np.all(np.asarray(tau)[alive == 0] == 0)
+        slack_cases += int(np.any((np.asarray(taut) == 0) & (alive > 0)))
+    assert slack_cases >= 5  # the slack branch is exercised, not only all-taut states
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    robot, case, settings, _ = load_case(SWEEPS / "paper_case.toml")
+    traj, summary = sim(robot, case, settings)
+    return robot, case, settings, traj, summary
+
+
+def test_failure_event(paper_run):
+    robot, case, settings, traj, _ = paper_run
+    t = np.asarray(traj.t)
+    tau, c = np.asarray(traj.tau), np.asarray(traj.c)
+    before, after = t <= 0.5, t > 0.5 + 1e-9
+    assert np.all(tau[before, 2] > robot.tau_min[2] - 0.5)  # cable 3 pulls before...
+    assert np.all(tau[after, 2] == 0.0) and np.all(c[after, 2] == 0.0)  # ...never after
+    assert np.all(np.asarray(traj.phase)[before] == 0)
+    assert np.asarray(traj.phase)[np.searchsorted(t, 0.5 + 1e-9)] == 1
+
+
+def test_integrator_against_a_finer_step_and_direct_kinematics(paper_run):
+    robot, case, settings, traj, summary = paper_run
+    fine, fine_summary = sim(robot, case, dataclasses.replace(settings, substeps=16))
+    # First-order integrator, 4x finer step: differences of ~0.1 mm along the whole path.
+    assert np.abs(np.asarray(traj.r) - np.asarray(fine.r)).max() < 5e-4
+    assert abs(float(summary.connecting_path_s - fine_summary.connecting_path_s)) <= 2e-3
+    # The controller's position (direct kinematics of encoder lengths) tracks the true one.
+    err = np.abs(np.asarray(traj.r_est)[1:] - np.asarray(traj.r)[:-1]).max()
+    assert err < 5e-5, err
+
+
+# ------------------------------------------------------------------ connecting path
+
+
+# The paper robot's connecting LP is nearly always feasible; weaker motors and lower tension
+# limits give infeasible states too.
+CONNECT_ROBOTS = ({}, {"c_min": -0.6}, {"tau_max": 15.0}, {"tau_min": 15.0, "tau_max": 25.0})
+
+
+def test_connecting_lp_matches_highs_feasible_and_infeasible():
+    rng = np.random.default_rng(5)
+    counts = {"feasible": 0, "infeasible": 0}
+    f = jax.jit(connect_lp, static_argnames="actuator")
+    for i in range(400):
+        robot = jc.paper_robot(**CONNECT_ROBOTS[i % 4])
+        r = rng.uniform([0.1, 0.1, -0.4], [2.3, 1.5, 0.8])
+        v = rng.normal(size=3) * rng.choice([0.3, 2.0])
+        act = bool((i // 4) % 2)
+        out = f(robot, jnp.asarray(r), jnp.asarray(v), SP, 2, actuator=act)
+        ref = connect_lp_highs(robot, r, v, np.asarray(SP), 2, act)
+        assert bool(out.ok) == (ref is not None), (r, v, act)
+        if ref is None:
+            counts["infeasible"] += 1
+            continue
+        counts["feasible"] += 1
+        _, y, _, _ = moving_frame(jnp.asarray(r), jnp.asarray(v), SP)
+        # The optimum -f.y' (the regulariser weight 1e-6 can move the argmax by that much).
+        np.testing.assert_allclose(float(out.force @ y), ref[0] @ np.asarray(y), atol=1e-4)
+    assert counts["feasible"] >= 60 and counts["infeasible"] >= 30, counts
+
+
+def test_iterative_connecting_path_respects_constraints(paper):
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        r = jnp.asarray(rng.uniform([0.3, 0.3, 0.0], [2.1, 1.3, 0.6]))
+        v = jnp.asarray(rng.normal(size=3) * 0.6)
+        it = connect_iterative(paper, r, v, SP, 2)
+        lp = connect_lp(paper, r, v, SP, 2)
+        d, y, z, _ = moving_frame(r, v, SP)
+        if not bool(it.ok):
+            continue
+        assert abs(float(it.force @ z)) < 1e-9 and float(it.force @ d) >= -1e-9
+        live = np.array([0, 1, 3])
+        tau = np.asarray(it.tau)
+        assert np.all(tau[live] >= 5 - 1e-7) and np.all(tau[live] <= 50 + 1e-7)
+        c0, big_c = jc.kinematics.torque_map(paper, r, v)
+        c = np.asarray(c0 + big_c @ it.tau)[live]
+        assert np.all(c >= -2 - 1e-7) and np.all(c <= 2 + 1e-7)
+        # The LP is optimal: it brakes at least as hard as the iterative method.
+        assert float(-lp.force @ y) >= float(-it.force @ y) - 1e-7
+
+
+# ------------------------------------------------------------------ planner
+
+
+def test_quintic_boundary_conditions():
+    c = pl.quintic(jnp.asarray(0.0), 0.64, 3.0, 1.3, 0.9)
+    np.testing.assert_allclose(pl.quintic_eval(c, 0.0), (0.0, 0.64, 3.0), atol=1e-12)
+    np.testing.assert_allclose(pl.quintic_eval(c, 0.9), (1.3, 0.0, 0.0), atol=1e-12)
+    # Bang-bang time: accelerate at a then brake at -a covers L and ends at rest.
+    L, v0, a = 1.3, 0.64, 4.0
+    T = float(pl.bang_bang_time(L, v0, a))
+    t1 = (T - v0 / a) / 2
+    dist = v0 * t1 + a * t1**2 / 2 + (v0 + a * t1) ** 2 / (2 * a)
+    assert abs(dist - L) < 1e-12
+
+
+# Ideal tracking integrated with explicit Euler at 1 ms ends within ~0.5 mm of the target.
+LINE_TOL = 2e-3
+
+
+def _synthetic_line(v0, L, lo, hi, steps=6000, dt=1e-3):
+    """The planner along x with constant limits [lo, hi] and ideal tracking."""
+    sp = jnp.array([L, 0.0, 0.0])
+
+    def limits_fn(r, d, v):
+        return jnp.asarray(lo), jnp.asarray(hi)
+
+    r = jnp.zeros(3)
+    v = jnp.array([v0, 0.0, 0.0])
+    state, _ = pl.line_plan_checked(limits_fn, r, v, sp, 0.0)
+
+    def step(carry, k):
+        r, v, state, done = carry
+        new, a, fin, _, _ = pl.line_step(state, r, v, k * dt, sp, limits_fn, resolution=0.0,
+                                         kp=400.0, kd=40.0, max_replans=4)  # fmt: skip
+        new = jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), state, new)
+        acc = jnp.where(done, 0.0, a) * new.d
+        v = jnp.where(done, v * 0, v + dt * acc)
+        return (r + dt * v, v, new, done | fin), (r[0], acc @ jnp.array([1.0, 0, 0]))
+
+    (r, v, state, done), (x, a) = jax.lax.scan(step, (r, v, state, False), jnp.arange(steps))
+    return float(r[0]), bool(done), int(state.scenario), np.asarray(x), np.asarray(a)
+
+
+def test_planner_scenario_1_feasible_polynomial():
+    x_end, done, scenario, x, a = _synthetic_line(0.64, 1.3, -20.0, 20.0)
+    assert done and scenario == 1 and abs(x_end - 1.3) < LINE_TOL
+    assert a.min() >= -20 - 1e-9 and a.max() <= 20 + 1e-9
+
+
+def test_planner_scenario_2_brake_to_p_then_stop_at_sp():
+    # Stopping needs 1.25 m/s^2 on average over 1.3 m, within the 1.3 limit, but no quintic
+    # (deeper than its average deceleration) fits: brake at the limit to P, then the last law.
+    x_end, done, scenario, x, a = _synthetic_line(1.8, 1.3, -1.3, 20.0)
+    assert scenario == 2 and done and abs(x_end - 1.3) < LINE_TOL
+    assert x.max() <= 1.3 + 1e-3  # stops at the SP without passing it
+    assert a.min() >= -1.3 - 1e-9  # braking never beyond the limit
+
+
+def test_planner_scenario_3_pass_stop_and_return():
+    # v0^2 / (2 * 1.0) = 1.62 m > 1.3 m: cannot stop before the SP.
+    x_end, done, scenario, x, a = _synthetic_line(1.8, 1.3, -1.0, 20.0)
+    assert scenario == 3 and done and abs(x_end - 1.3) < LINE_TOL
+    assert x.max() > 1.3 + 0.2  # it went past the SP and came back
+    assert a.min() >= -1.0 - 1e-9
+    # First a feasible polynomial wherever one exists:
+    assert _synthetic_line(1.5, 1.3, -1.5, 20.0)[2] == 1
+
+
+def test_fig8_motion_laws_on_the_engine_limits(paper):
+    e = jnp.array([1.85, 0.55, 0.4]) - SP
+    e = e / jnp.linalg.norm(e)
+    tr = jax.jit(line_rollout, static_argnames="settings")(
+        paper, SP + 1.3 * e, -0.64 * e, SP, 2, settings=Settings(duration=3.0)
+    )
+    x = np.asarray(tr.x)
+    assert int(tr.scenario) == 1 and abs(x[-1]) < 1e-4
+    ok = np.isfinite(np.asarray(tr.lo))
+    a, lo, hi = np.asarray(tr.a)[ok], np.asarray(tr.lo)[ok], np.asarray(tr.hi)[ok]
+    assert np.all(a >= lo - 1e-6) and np.all(a <= hi + 1e-6)
+
+
+# ------------------------------------------------------------------ the rollout
+
+
+def test_paper_case_meets_the_quality_bar(paper_run):
+    robot, case, settings, traj, s = paper_run
+    assert bool(s.reached_sp)
+    assert float(s.final_position_error_m) < 5e-3 and float(s.final_speed_m_s) < 1e-2
+    assert float(s.min_live_tension_N) >= 5.0 - 0.5
+    c = np.asarray(traj.c)
+    assert np.all(c >= np.asarray(robot.c_min) - 1e-12) and np.all(c <= np.asarray(robot.c_max))
+    assert not bool(s.limits_violated) and int(s.plant_tension_violations) == 0
+    assert 0.03 < float(s.connecting_path_s) < 0.08  # the paper: 0.051-0.058 s
+    # All three coordinates reach the SP together (the paper, Fig. 11): the end effector stays
+    # on the straight line, so every coordinate's remaining offset shrinks in proportion.
+    r = np.asarray(traj.r)[np.asarray(traj.phase) == 2]
+    d = (np.asarray(SP) - r[0]) / np.linalg.norm(np.asarray(SP) - r[0])
+    off = (r - r[0]) - ((r - r[0]) @ d)[:, None] * d[None, :]
+    assert np.linalg.norm(off, axis=1).max() < 5e-3
+
+
+@pytest.mark.slow
+def test_variants_reach_the_sp_and_stricter_cmin_connects_longer():
+    res = {}
+    for name in ("cmin_1.1", "cmin_1.4", "taumax_32", "taumax_37"):
+        robot, case, settings, _ = load_case(SWEEPS / f"paper_case_{name}.toml")
+        traj, s = sim(robot, case, settings)
+        res[name] = s
+        assert bool(s.reached_sp), name
+        c = np.asarray(traj.c)
+        assert np.all(c >= np.asarray(robot.c_min) - 1e-12), name
+    assert float(res["cmin_1.1"].connecting_path_s) > float(res["cmin_1.4"].connecting_path_s)
+    assert float(res["taumax_37"].min_live_tension_N) >= 4.5
+
+
+def test_vmap_over_failure_states_equals_single_runs(paper_run):
+    robot, case, _, _, _ = paper_run
+    settings = Settings(duration=1.2)
+    rng = np.random.default_rng(11)
+    r = jnp.asarray(np.asarray(case.r_fail) + rng.normal(size=(3, 3)) * 0.05)
+    v = jnp.asarray(np.asarray(case.v_fail) + rng.normal(size=(3, 3)) * 0.05)
+    batch = dataclasses.replace(case, r_fail=r, v_fail=v, t_fail=jnp.full(3, 0.5),
+                                sp=jnp.broadcast_to(case.sp, (3, 3)),
+                                broken=jnp.full(3, 2))  # fmt: skip
+    in_axes = FailureCase(0, 0, 0, 0, 0)
+    f = jax.jit(jax.vmap(lambda c: simulate(robot, c, settings)[1], in_axes=(in_axes,)))
+    many = f(batch)
+    for i in range(3):
+        one = sim(robot, jax.tree_util.tree_map(lambda x, i=i: x[i], batch), settings)[1]
+        np.testing.assert_allclose(many.final_position_error_m[i], one.final_position_error_m,
+                                   rtol=1e-9, atol=1e-12)  # fmt: skip
+        assert int(many.scenario[i]) == int(one.scenario)
+
+
+def test_grad_through_the_rollout_matches_finite_differences(paper_run):
+    robot, case, settings, _, _ = paper_run
+    settings = dataclasses.replace(settings, duration=1.0)
+    h = 1e-6
+
+    def y_at(sp, mass, rho):
+        rob = robot.replace(mass=mass, rho=rho)
+        return sim(rob, dataclasses.replace(case, sp=sp), settings)[0].r[900, 1]
+
+    args = (case.sp, robot.mass, robot.rho)
+    grads = jax.grad(y_at, argnums=(0, 1, 2))(*args)
+    for i in range(3):
+        e = jnp.zeros(3).at[i].set(h)
+        fd = (y_at(case.sp + e, *args[1:]) - y_at(case.sp - e, *args[1:])) / (2 * h)
+        np.testing.assert_allclose(grads[0][i], fd, rtol=1e-5, atol=1e-8)
+    fd = (y_at(args[0], robot.mass + h, args[2]) - y_at(args[0], robot.mass - h, args[2])) / (2 * h)
+    np.testing.assert_allclose(grads[1], fd, rtol=1e-5, atol=1e-8)
+    assert grads[2].shape == (4,) and np.all(np.isfinite(np.asarray(grads[2])))
+    # At the end the end effector sits at the SP: d r_final / d sp is the identity.
+    jac = jax.jacfwd(lambda sp: sim(robot, dataclasses.replace(case, sp=sp),
+                                    Settings())[0].r[-1])(case.sp)  # fmt: skip
+    np.testing.assert_allclose(jac, np.eye(3), atol=1e-6)
+
+
+# ------------------------------------------------------------------ files and CLI
+
+
+@pytest.mark.parametrize(
+    ("change", "fragment"),
+    [
+        ({"robot": {"broken": 0}}, "broken"),
+        ({"safe_pose": {"position": [2.3, 1.5, 0.3]}}, "not in the residual static workspace"),
+        ({"safe_pose": {"position": [3.3, 1.5, 0.3]}}, "outside the frame"),
+        ({"safe_pose": {"height": 0.3}}, "exactly one of position"),
+        ({"strategy": {"connecting": "qp"}}, "connecting"),
+        ({"strategy": {"speed": 1}}, "unknown key(s) ['speed']"),
+        ({"failure": {"time": -1.0}}, "non-negative"),
+        ({"simulation": {"substeps": 0}}, "substeps"),
+    ],
+)
+def test_bad_case_files(tmp_path, change, fragment):
+    import tomllib
+
+    data = tomllib.loads((SWEEPS / "paper_case.toml").read_text())
+    for table, values in change.items():
+        data[table] = {**data[table], **values}
+    data["robot"]["file"] = str(SWEEPS / "robots" / "paper.toml")
+    from jaxcable.config import case_from_dict
+
+    with pytest.raises(ConfigError) as info:
+        case_from_dict(data, "bad_case.toml")
+    assert "bad_case.toml" in str(info.value) and fragment in str(info.value), str(info.value)
+
+
+def test_barycentre_safe_pose_from_the_file(tmp_path):
+    import re
+
+    text = re.sub(r"(?m)^position = \[0.55, 0.6, 0.3\].*$", "height = 0.3",
+                  (SWEEPS / "paper_case.toml").read_text())  # fmt: skip
+    assert "height = 0.3" in text
+    path = tmp_path / "c.toml"
+    path.write_text(text.replace('file = "robots/paper.toml"',
+                                 f'file = "{SWEEPS / "robots" / "paper.toml"}"'))  # fmt: skip
+    _, case, _, info = load_case(path)
+    np.testing.assert_allclose(np.asarray(case.sp)[:2], [0.80, 0.53], atol=0.01)
+    assert "barycentre" in info["sp_source"]
+
+
+def test_cli_simulate_summary_json_and_store(tmp_path, capsys):
+    out = tmp_path / "run.zarr"
+    assert main(["simulate", "sweeps/paper_case.toml", "--summary-json", "--out", str(out),
+                 "--set", "simulation.duration=1.5"]) == 0  # fmt: skip
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("reached_sp", "final_position_error_m", "final_speed_m_s", "connecting_path_s",
+                "recovery_time_s", "min_live_tension_N", "max_abs_torque_Nm",
+                "limits_violated"):  # fmt: skip
+        assert key in summary
+    assert summary["reached_sp"] is True
+    import xarray as xr
+
+    ds = xr.open_dataset(out, engine="zarr", consolidated=False)
+    assert ds.tension.dims == ("time", "cable") and ds.sizes["time"] == 1500
+    assert ds.attrs["summary"]["reached_sp"] is True
+    assert main(["simulate", "sweeps/paper_case.toml", "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
