@@ -190,3 +190,60 @@ limits too. With actuator dynamics our in-frame maximum, {f(wi["max_a_max"])} m/
 paper's 28 to within {f(abs(wi["max_a_max"] - PAPER["max_with"]))} m/s^2. {zone}
 """
     )
+
+
+# --------------------------------------------------------------------------- recovery (Figs. 8-15)
+
+#: Fig. 8 of the paper: start distances [m] and the scenario it shows at each.
+FIG8 = {1.3: 1, 1.7: 2, 2.2: 3}
+#: The paper's connecting-path durations [s] (Fig. 15).
+PAPER_CONNECT = {"cmin_1.1": 0.058, "cmin_1.4": 0.051}
+
+
+def recovery_markdown(runs: dict, fig8: dict) -> str:
+    r"""The README's recovery comparison (Markdown). ``runs``: case name (``"paper_case"``,
+    ``"cmin_1.1"``, ``"cmin_1.4"``, ``"taumax_32"``, ``"taumax_37"``) -> ``(summary dict,
+    rollout dataset)``; ``fig8``: start distance -> :class:`~jaxcable.simulate.LineTrace`."""
+
+    def f(x, nd=3):
+        return "n/a" if x is None else f"{x:.{nd}f}"
+
+    def motor2(ds):
+        after = ds["time"].values > float(ds.attrs.get("case_t_fail", 0.5))
+        return float(ds["torque"].values[after, 1].max())
+
+    rows = []
+    for name, (s, ds) in runs.items():
+        reached = "yes" if s["reached_sp"] else "no"
+        rows.append(
+            f"| `{name}` | {reached} ({f(1e3 * s['final_position_error_m'], 2)} mm, "
+            f"{f(1e3 * s['final_speed_m_s'], 2)} mm/s) | {f(s['connecting_path_s'])} | "
+            f"{f(s['recovery_time_s'], 2)} | {f(s['min_live_tension_N'], 2)} / "
+            f"{f(s['max_live_tension_N'], 1)} | {f(motor2(ds), 3)} | {s['scenario']} | "
+            f"{s['torque_saturated_steps']} / {s['line_infeasible_steps']} / "
+            f"{s['plant_tension_violations']} |"
+        )
+    table = "\n".join(rows)
+    c11 = runs["cmin_1.1"][0]["connecting_path_s"]
+    c14 = runs["cmin_1.4"][0]["connecting_path_s"]
+    ratio = 100 * (c11 / c14 - 1) if c11 and c14 else float("nan")
+    fig8_rows = "\n".join(
+        f"| {d:g} | {FIG8.get(d, '-')} | {int(tr.scenario)} | "
+        + (f"{-float(np.min(np.asarray(tr.x))):.2f} m" if int(tr.scenario) == 3 else "-")
+        + f" | {int(tr.replans)} |"
+        for d, tr in fig8.items()
+    )
+    return f"""\
+| case | SP reached (error, speed at the end) | connecting path [s] | recovery [s] | live tension min / max [N] | motor 2 max torque after failure [N m] | line scenario | steps: torque saturated / no admissible acceleration / plant tension outside bounds |
+|---|---|---|---|---|---|---|---|
+{table}
+
+* Connecting path: c_min = -1.1 N m takes {f(c11)} s (paper 0.058 s), c_min = -1.4 N m
+  {f(c14)} s (paper 0.051 s): the stricter limit is {ratio:.0f} % longer (paper 13 %).
+* Fig. 8 (planner alone, ideal tracking, exact limits, from 0.64 m/s towards the SP along the
+  line through the SP and the failure point):
+
+| start distance [m] | paper's scenario | our scenario | first stop past the SP | new laws |
+|---|---|---|---|---|
+{fig8_rows}
+"""

@@ -107,13 +107,15 @@ def plant_tensions(
     gap_rate = ldot_geo - robot.rho * state.omega
     beta = -2.0 * stab_omega * gap_rate - stab_omega**2 * gap
     # g'' = -u.(S tau/m + g) + |v_perp|^2/l - rho (c - b omega + rho tau)/jm = q - A tau
-    q = -(u @ robot.gravity) + vperp2 / length - robot.rho * (c - robot.b * state.omega) / robot.jm
+    q = -(u @ robot.gravity) + vperp2 / length
+    q = q - robot.rho * (c - robot.b * state.omega) / robot.jm
     b = q - beta
     dinv = robot.jm / robot.rho**2  # diag(A - S^T S/m)^-1
     candidate = alive * (gap > -SLACK_TOL)
 
     sets = jnp.asarray(_subsets(robot.n_cables), r.dtype) * candidate[None, :]  # (K, m)
-    # Woodbury: (D_T + S_T^T S_T/m)^-1 = D_T^-1 - D_T^-1 S_T^T (m I + S_T D_T^-1 S_T^T)^-1 S_T D_T^-1
+    # Woodbury: (D_T + S_T^T S_T/m)^-1
+    #   = D_T^-1 - D_T^-1 S_T^T (m I + S_T D_T^-1 S_T^T)^-1 S_T D_T^-1
     w = sets * (dinv * b)[None, :]  # D_T^-1 b_T, (K, m)
     mats = robot.mass * jnp.eye(3, dtype=r.dtype)[None] + jnp.einsum(
         "km,mi,mj->kij", sets * dinv[None, :], u, u

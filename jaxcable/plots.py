@@ -179,3 +179,146 @@ def plot_dataset(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
     if ds.attrs.get("direction_rule") == "line":
         return plot_lines(ds, sel=sel, fig=fig)
     return plot_maps(ds, var, sel=sel, fig=fig)
+
+
+# --------------------------------------------------------------------------- recovery (Figs. 8-15)
+
+#: The paper's colours: cable/motor 1 blue, 2 red, 3 green, 4 violet; phases blue (nominal),
+#: red (connecting path), black (straight line), green (hold).
+CABLE_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
+PHASE_COLOURS = ("tab:blue", "tab:red", "k", "tab:green")
+PHASE_NAMES = ("nominal", "connecting path", "straight line", "hold at SP")
+
+
+def _phase_lines(ax, t, phase):
+    for k in np.flatnonzero(np.diff(phase) != 0):
+        ax.axvline(t[k], color="0.4", ls="--", lw=0.8)
+
+
+def plot_motion_laws(traces: dict, fig=None):
+    r"""Fig. 8: for each start distance (dict key [m]) a :class:`~jaxcable.simulate.LineTrace`:
+    distance to the SP, speed and acceleration against time, with the limits (dashed)."""
+    fig, axes = _new_figure(fig, len(traces), 3)
+    for col, (dist, tr) in enumerate(traces.items()):
+        t = np.asarray(tr.t)
+        panels = [
+            (np.asarray(tr.x), "distance to SP [m]"),
+            (np.asarray(tr.v), "speed towards SP [m/s]"),
+            (np.asarray(tr.a), "acceleration [m/s$^2$]"),
+        ]
+        for row, (y, label) in enumerate(panels):
+            ax = axes[row, col]
+            ax.plot(t, y, color="k", lw=1.4)
+            if row == 2:
+                ax.plot(t, np.asarray(tr.hi), color="tab:red", ls="--", lw=1, label="a_max")
+                ax.plot(t, np.asarray(tr.lo), color="tab:blue", ls="--", lw=1, label="a_min")
+                ax.legend(fontsize=8)
+            ax.axhline(0, color="0.6", lw=0.6)
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+            if row == 2:
+                ax.set_xlabel("time [s]")
+        beyond = -float(np.min(np.asarray(tr.x)))
+        extra = f", first stop {beyond:.2f} m past the SP" if int(tr.scenario) == 3 else ""
+        axes[0, col].set_title(
+            f"({'abc'[col % 3]}) start {dist:g} m from the SP: scenario {int(tr.scenario)}{extra}",
+            fontsize=9,
+        )
+    fig.suptitle("Fig. 8: straight-line motion laws from 0.64 m/s (ideal tracking, exact limits)",
+                 fontsize=10)  # fmt: skip
+    return fig
+
+
+def plot_xy(ds, boundary=None, fig=None):
+    r"""Fig. 9: the xy trajectory of a rollout dataset
+    (:func:`jaxcable.store.trajectory_dataset`) coloured by phase, with the static stability
+    boundary (``boundary = (xs, ys, mask)`` of :func:`jaxcable.workspace.slice_mask`)."""
+    fig, axes = _new_figure(fig, 1)
+    ax = axes[0, 0]
+    r, phase = ds["r"].values, ds["phase"].values
+    for p, (colour, name) in enumerate(zip(PHASE_COLOURS, PHASE_NAMES, strict=True)):
+        sel = phase == p
+        if sel.any():
+            ax.plot(r[sel, 0], r[sel, 1], ".", ms=2, color=colour, label=name)
+    if boundary is not None:
+        xs, ys, mask = boundary
+        ax.contour(xs, ys, mask.T.astype(float), levels=[0.5], colors="k", linestyles="--",
+                   linewidths=1)  # fmt: skip
+    anchors = np.asarray(ds.attrs["robot"]["anchors"])
+    broken = int(ds.attrs.get("case_broken_cable", 0))
+    for i, a in enumerate(anchors):
+        style = dict(marker="x", color="red", s=70) if i + 1 == broken else dict(marker="s",
+                                                                                  color="k", s=25)
+        ax.scatter([a[0]], [a[1]], clip_on=False, **style)
+    sp = r[-1]
+    ax.scatter([sp[0]], [sp[1]], marker="*", s=150, color="white", edgecolors="k", zorder=4)
+    ax.set_aspect("equal")
+    ax.set_xlim(anchors[:, 0].min() - 0.05, anchors[:, 0].max() + 0.05)
+    ax.set_ylim(anchors[:, 1].min() - 0.05, anchors[:, 1].max() + 0.05)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8, loc="upper left")
+    ax.set_title("Fig. 9: trajectory in the xy-plane; dashed: static stability boundary at the "
+                 "SP height", fontsize=9)  # fmt: skip
+    return fig
+
+
+def plot_3d(ds, fig=None):
+    r"""Fig. 10: the trajectory in 3-D coloured by phase."""
+    from matplotlib.figure import Figure
+
+    fig = fig or Figure(figsize=(6, 5), layout="constrained")
+    ax = fig.add_subplot(projection="3d")
+    r, phase = ds["r"].values, ds["phase"].values
+    for p, (colour, name) in enumerate(zip(PHASE_COLOURS, PHASE_NAMES, strict=True)):
+        sel = phase == p
+        if sel.any():
+            ax.plot(r[sel, 0], r[sel, 1], r[sel, 2], ".", ms=2, color=colour, label=name)
+    anchors = np.asarray(ds.attrs["robot"]["anchors"])
+    ax.scatter(anchors[:, 0], anchors[:, 1], anchors[:, 2], color="k", marker="s")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.legend(fontsize=8)
+    ax.set_title("Fig. 10: end-effector trajectory", fontsize=9)
+    return fig
+
+
+def plot_series(ds, what: str = "r", title: str = "", ax=None, fig=None):
+    r"""Figs. 11-15: coordinates (``what="r"``: x red, y green, z blue), cable tensions
+    (``"tension"``) or motor torques (``"torque"``; cables blue, red, green, violet) against
+    time, with the phase changes dashed."""
+    if ax is None:
+        fig, axes = _new_figure(fig, 1)
+        ax = axes[0, 0]
+    t, phase = ds["time"].values, ds["phase"].values
+    data = ds[what].values
+    if what == "r":
+        colours, labels, unit = ("tab:red", "tab:green", "tab:blue"), ("x", "y", "z"), "m"
+    else:
+        m = data.shape[1]
+        colours = [CABLE_COLOURS[i % 4] for i in range(m)]
+        name = "cable" if what == "tension" else "motor"
+        labels = [f"{name} {i + 1}" for i in range(m)]
+        unit = "N" if what == "tension" else "N m"
+    for i, (colour, label) in enumerate(zip(colours, labels, strict=True)):
+        ax.plot(t, data[:, i], color=colour, lw=1.2, label=label)
+    _phase_lines(ax, t, phase)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"{ {'r': 'position', 'tension': 'tension', 'torque': 'torque'}[what]} [{unit}]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    ax.set_title(title, fontsize=9)
+    return fig if fig is not None else ax.figure
+
+
+def plot_pair(left, right, what: str, titles: tuple[str, str], suptitle: str, fig=None):
+    r"""Two rollouts side by side (Figs. 14-15) with a shared y scale."""
+    fig, axes = _new_figure(fig, 2)
+    for ax, ds, title in zip(axes[0], (left, right), titles, strict=True):
+        plot_series(ds, what, title, ax=ax)
+    lims = [ax.get_ylim() for ax in axes[0]]
+    for ax in axes[0]:
+        ax.set_ylim(min(a for a, _ in lims), max(b for _, b in lims))
+    fig.suptitle(suptitle, fontsize=10)
+    return fig

@@ -26,14 +26,16 @@ at the SP.
 
 Every phase yields a commanded acceleration ``a`` (eq. 24: the line's acceleration along ``d``
 in the absolute frame); tensions from the distribution above (clipped to their bounds), and
-motor torques from eq. 7 with ``l'' = -u . a - u' . v`` (clipped to ``[c_min, c_max]``). So the
+motor torques from eq. 7 with ``l'' = -u . a' - u' . v`` (clipped to ``[c_min, c_max]``), where
+``a' = (S tau)/m + g`` is the acceleration the clipped tensions actually give (equal to ``a``
+when nothing is clipped). So the
 commands respect their limits at every control step; a clip is counted, and the plant's own
 tensions are checked against the bounds (counted, never hidden).
 
 Sensing (section 4.1): encoders give the motor angles and speeds; the controller gets the
-position by direct kinematics of the live cables' lengths (:func:`jaxcable.kinematics.direct_kinematics`
-warm-started at the last estimate) and the velocity from the motor speeds by least squares on
-``l' = -S^T v``.
+position by direct kinematics of the live cables' lengths
+(:func:`jaxcable.kinematics.direct_kinematics`, warm-started at the last estimate) and the
+velocity from the motor speeds by least squares on ``l' = -S^T v``.
 """
 
 from __future__ import annotations
@@ -47,8 +49,8 @@ import jax.numpy as jnp
 from jaxcable.connecting import connect_iterative, connect_lp, moving_frame
 from jaxcable.kinematics import direct_kinematics
 from jaxcable.limits import limits_kernel
-from jaxcable.plant import PlantState, plant_step, rest_state
 from jaxcable.planner import LineState, line_plan, line_plan_checked, line_step
+from jaxcable.plant import PlantState, plant_step, rest_state
 from jaxcable.robot import CableRobot
 
 __all__ = ["FailureCase", "Settings", "Trajectory", "Summary", "simulate", "PHASES"]
@@ -304,7 +306,12 @@ def simulate(robot: CableRobot, case: FailureCase, settings: Settings = Settings
 
         tau_cmd, clipped = _distribute(robot, r_est, a, alive_c)
         tau_cmd = jnp.where((phase == 1) & conn.ok, conn.tau, tau_cmd)
-        c, sat = _torques(robot, r_est, v_est, a, tau_cmd, alive_c)
+        # The acceleration the (clipped) tensions give: the torques of eq. 7 are computed for
+        # it, so that the plant's tensions follow the commanded ones instead of fighting them.
+        vec = robot.anchors - r_est[None, :]
+        u = vec / jnp.sqrt(jnp.sum(vec * vec, axis=1))[:, None]
+        a_ach = (alive_c * tau_cmd) @ u / robot.mass + robot.gravity
+        c, sat = _torques(robot, r_est, v_est, a_ach, tau_cmd, alive_c)
         c = c * alive_p  # the broken motor is decoupled with zero torque from the failure on
 
         def sub(state, _):
@@ -413,8 +420,11 @@ def line_rollout(robot, r0, v0, sp, broken, settings: Settings = Settings()) -> 
         v_new = v + dt * acc
         r_new = r + dt * v_new
         proj = jnp.dot(new.d, d_first)
+        # Limits along the first line's direction (a reversed line swaps lower and upper).
+        lo_1 = jnp.where(proj > 0, lo * proj, hi * proj)
+        hi_1 = jnp.where(proj > 0, hi * proj, lo * proj)
         out = (t, jnp.dot(sp - r, d_first), jnp.dot(v, d_first), jnp.dot(acc, d_first),
-               jnp.where(done, jnp.nan, lo * proj), jnp.where(done, jnp.nan, hi * proj),
+               jnp.where(done, jnp.nan, lo_1), jnp.where(done, jnp.nan, hi_1),
                new.mode)  # fmt: skip
         return (r_new, v_new, new, done), out
 

@@ -299,10 +299,12 @@ def trajectory_dataset(robot, traj, summary, info: dict | None = None):
     t = np.asarray(traj.t)
     # The ``axis`` dimension (x, y, z) has no string coordinate: Zarr v3 has no stable string
     # dtype; its order is in the attributes.
-    coords = {"time": ("time", t, {"units": "s"}),
-              "cable": ("cable", np.arange(1, m + 1), {"long_name": "cable (1-based)"})}  # fmt: skip
+    coords = {
+        "time": ("time", t, {"units": "s"}),
+        "cable": ("cable", np.arange(1, m + 1), {"long_name": "cable (1-based)"}),
+    }
 
-    def var(x, dims, units, long_name):  # noqa: E306
+    def var(x, dims, units, long_name):
         return (dims, np.asarray(x), {"units": units, "long_name": long_name})
 
     data = {

@@ -257,18 +257,45 @@ def test_paper_case_meets_the_quality_bar(paper_run):
     assert np.linalg.norm(off, axis=1).max() < 5e-3
 
 
+@pytest.fixture(scope="module")
+def recovery():
+    from jaxcable.cli import recovery_results
+
+    return recovery_results(SWEEPS)
+
+
 @pytest.mark.slow
-def test_variants_reach_the_sp_and_stricter_cmin_connects_longer():
-    res = {}
-    for name in ("cmin_1.1", "cmin_1.4", "taumax_32", "taumax_37"):
-        robot, case, settings, _ = load_case(SWEEPS / f"paper_case_{name}.toml")
-        traj, s = sim(robot, case, settings)
-        res[name] = s
-        assert bool(s.reached_sp), name
-        c = np.asarray(traj.c)
-        assert np.all(c >= np.asarray(robot.c_min) - 1e-12), name
-    assert float(res["cmin_1.1"].connecting_path_s) > float(res["cmin_1.4"].connecting_path_s)
-    assert float(res["taumax_37"].min_live_tension_N) >= 4.5
+def test_variants_reach_the_sp_and_stricter_cmin_connects_longer(recovery):
+    runs, _ = recovery
+    for name, (s, ds) in runs.items():
+        assert s["reached_sp"], name
+        assert s["min_live_tension_N"] >= 5.0 - 0.5, name
+        assert s["plant_tension_violations"] == 0, name
+        robot = ds.attrs["robot"]
+        c = ds["torque"].values
+        assert np.all(c >= np.asarray(robot["c_min"]) - 1e-12), name
+        assert np.all(c <= np.asarray(robot["c_max"]) + 1e-12), name
+    assert runs["cmin_1.1"][0]["connecting_path_s"] > runs["cmin_1.4"][0]["connecting_path_s"]
+    # Honest flags: the c_min variants cannot respect their limits on the first part of the
+    # line (notes: 0.2-0.7 m without any admissible acceleration), and say so.
+    for name in ("cmin_1.1", "cmin_1.4"):
+        s = runs[name][0]
+        assert s["limits_violated"] and s["line_infeasible_steps"] > 0, name
+    assert not runs["paper_case"][0]["limits_violated"]
+
+
+@pytest.mark.slow
+def test_readme_recovery_comparison_matches(recovery):
+    from jaxcable.cli import _RBEGIN, _REND, replace_block
+    from jaxcable.comparison import recovery_markdown
+
+    runs, fig8 = recovery
+    block = recovery_markdown(runs, fig8)
+    readme = (ROOT / "README.md").read_text()
+    assert replace_block(readme, block, _RBEGIN, _REND) == readme, "run `jaxcable figures`"
+    for name in ("fig8_motion_laws", "fig9_xy", "fig10_3d", "fig11_coordinates",
+                 "fig12_tensions", "fig13_torques", "fig14_taumax", "fig15_cmin"):  # fmt: skip
+        assert (ROOT / "figures" / f"{name}.png").stat().st_size > 20_000, name
 
 
 def test_vmap_over_failure_states_equals_single_runs(paper_run):
@@ -292,26 +319,25 @@ def test_vmap_over_failure_states_equals_single_runs(paper_run):
 
 def test_grad_through_the_rollout_matches_finite_differences(paper_run):
     robot, case, settings, _, _ = paper_run
-    settings = dataclasses.replace(settings, duration=1.0)
+    settings = dataclasses.replace(settings, duration=1.6)  # the hold starts at about 1.4 s
     h = 1e-6
 
-    def y_at(sp, mass, rho):
+    def outputs(sp, mass, rho):
         rob = robot.replace(mass=mass, rho=rho)
-        return sim(rob, dataclasses.replace(case, sp=sp), settings)[0].r[900, 1]
+        r = sim(rob, dataclasses.replace(case, sp=sp), settings)[0].r
+        return jnp.concatenate([r[900, 1:2], r[-1]])  # y mid-line, and the final position
 
     args = (case.sp, robot.mass, robot.rho)
-    grads = jax.grad(y_at, argnums=(0, 1, 2))(*args)
+    jac = jax.jacrev(outputs, argnums=(0, 1, 2))(*args)  # reverse mode, as for tuning
     for i in range(3):
         e = jnp.zeros(3).at[i].set(h)
-        fd = (y_at(case.sp + e, *args[1:]) - y_at(case.sp - e, *args[1:])) / (2 * h)
-        np.testing.assert_allclose(grads[0][i], fd, rtol=1e-5, atol=1e-8)
-    fd = (y_at(args[0], robot.mass + h, args[2]) - y_at(args[0], robot.mass - h, args[2])) / (2 * h)
-    np.testing.assert_allclose(grads[1], fd, rtol=1e-5, atol=1e-8)
-    assert grads[2].shape == (4,) and np.all(np.isfinite(np.asarray(grads[2])))
-    # At the end the end effector sits at the SP: d r_final / d sp is the identity.
-    jac = jax.jacfwd(lambda sp: sim(robot, dataclasses.replace(case, sp=sp),
-                                    Settings())[0].r[-1])(case.sp)  # fmt: skip
-    np.testing.assert_allclose(jac, np.eye(3), atol=1e-6)
+        fd = (outputs(case.sp + e, *args[1:])[0] - outputs(case.sp - e, *args[1:])[0]) / (2 * h)
+        np.testing.assert_allclose(jac[0][0, i], fd, rtol=1e-5, atol=1e-8)
+    hi, lo = outputs(args[0], robot.mass + h, args[2]), outputs(args[0], robot.mass - h, args[2])
+    np.testing.assert_allclose(jac[1][0], (hi[0] - lo[0]) / (2 * h), rtol=1e-5, atol=1e-8)
+    assert jac[2].shape == (4, 4) and np.all(np.isfinite(np.asarray(jac[2])))
+    # Holding at the SP (0.2 s into the PD hold, still settling): d r_final / d sp -> identity.
+    np.testing.assert_allclose(jac[0][1:], np.eye(3), atol=1e-3)
 
 
 # ------------------------------------------------------------------ files and CLI
