@@ -326,7 +326,9 @@ def recovery_results(sweeps):
     e = e / jnp.linalg.norm(e)
     roll = jax.jit(line_rollout, static_argnames="settings")
     fig8 = {
-        d: roll(robot, case.sp + d * e, -0.64 * e, case.sp, case.broken, settings=Settings(duration=3.0))
+        d: roll(
+            robot, case.sp + d * e, -0.64 * e, case.sp, case.broken, settings=Settings(duration=3.0)
+        )
         for d in FIG8
     }
     return runs, fig8

@@ -247,8 +247,11 @@ def plot_xy(ds, boundary=None, fig=None):
     anchors = np.asarray(ds.attrs["robot"]["anchors"])
     broken = int(ds.attrs.get("case_broken_cable", 0))
     for i, a in enumerate(anchors):
-        style = dict(marker="x", color="red", s=70) if i + 1 == broken else dict(marker="s",
-                                                                                  color="k", s=25)
+        style = (
+            dict(marker="x", color="red", s=70)
+            if i + 1 == broken
+            else dict(marker="s", color="k", s=25)
+        )
         ax.scatter([a[0]], [a[1]], clip_on=False, **style)
     sp = r[-1]
     ax.scatter([sp[0]], [sp[1]], marker="*", s=150, color="white", edgecolors="k", zorder=4)
@@ -305,7 +308,7 @@ def plot_series(ds, what: str = "r", title: str = "", ax=None, fig=None):
         ax.plot(t, data[:, i], color=colour, lw=1.2, label=label)
     _phase_lines(ax, t, phase)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel(f"{ {'r': 'position', 'tension': 'tension', 'torque': 'torque'}[what]} [{unit}]")
+    ax.set_ylabel(f"{ {'r': 'position', 'tension': 'tension', 'torque': 'torque'}[what] } [{unit}]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
     ax.set_title(title, fontsize=9)

@@ -16,6 +16,7 @@ def test_notebook_runs_and_has_no_outputs(name, monkeypatch):
         if cell.cell_type == "code":
             assert not cell.outputs and cell.execution_count is None, "commit without outputs"
     monkeypatch.setenv("JAXCABLE_NOTEBOOK_N", "25")  # small grid; the kernel inherits it
+    monkeypatch.setenv("JAXCABLE_NOTEBOOK_FAST", "1")  # short rollouts
     client = NotebookClient(nb, timeout=600, kernel_name="python3",
                             resources={"metadata": {"path": str(NOTEBOOKS)}})  # fmt: skip
     client.execute()  # raises CellExecutionError naming the failing cell
