@@ -33,6 +33,13 @@ def _version() -> str:
     return __version__
 
 
+def _add_set(parser: argparse.ArgumentParser, kind: str, example: str) -> None:
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+        help=f"override a {kind}-file value (TOML syntax), e.g. --set {example}; repeatable",
+    )  # fmt: skip
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxcable",
@@ -78,10 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     sw.add_argument("config", metavar="CONFIG", help="sweep TOML file (see sweeps/)")
     sw.add_argument("--out", required=True, metavar="STORE", help="output Zarr store (directory)")
-    sw.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
-        help="override a sweep-file value (TOML syntax), e.g. --set grid.x.num=2401; repeatable",
-    )  # fmt: skip
+    _add_set(sw, "sweep", "grid.x.num=2401")
     sw.add_argument(
         "--chunk-items", type=int, default=None, metavar="N",
         help="limit pairs per chunk (bounds memory; default from the file or 1048576)",
@@ -124,10 +128,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     sm.add_argument("--out", metavar="STORE", help="write the time series (xarray Zarr store)")
     sm.add_argument("--summary-json", action="store_true", help="print the summary as one JSON")
-    sm.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
-        help="override a case-file value (TOML syntax), e.g. --set robot.c_min=-1.4",
-    )  # fmt: skip
+    _add_set(sm, "case", "robot.c_min=-1.4")
     sm.add_argument("--overwrite", action="store_true", help="replace an existing --out store")
 
     fg = sub.add_parser(

@@ -233,9 +233,14 @@ def recovery_markdown(runs: dict, fig8: dict) -> str:
         + f" | {int(tr.replans)} |"
         for d, tr in fig8.items()
     )
+    head = (
+        "| case | SP reached (error, speed at the end) | connecting path [s] | recovery [s] | "
+        "live tension min / max [N] | motor 2 max torque after failure [N m] | line scenario | "
+        "steps: torque saturated / no admissible acceleration / plant tension outside bounds |\n"
+        "|---|---|---|---|---|---|---|---|"
+    )
     return f"""\
-| case | SP reached (error, speed at the end) | connecting path [s] | recovery [s] | live tension min / max [N] | motor 2 max torque after failure [N m] | line scenario | steps: torque saturated / no admissible acceleration / plant tension outside bounds |
-|---|---|---|---|---|---|---|---|
+{head}
 {table}
 
 * Connecting path: c_min = -1.1 N m takes {f(c11)} s (paper 0.058 s), c_min = -1.4 N m

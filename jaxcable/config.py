@@ -240,6 +240,42 @@ def _inside_frame(p: np.ndarray, robot: CableRobot, where: str) -> None:
         )
 
 
+def _robot_table(data: dict, where: str, base_dir, *, intact_ok: bool):
+    """The [robot] table of a sweep or case file: a robot file (default the paper's) with
+    overrides, and the broken cable's 1-based number (0 = intact, if ``intact_ok``)."""
+    from jaxcable.robot import paper_robot
+
+    rob = _keys(data.get("robot", {}), "robot", ("file", "broken") + ROBOT_KEYS + ACTUATOR_KEYS,
+                where, required=("broken",))  # fmt: skip
+    if "file" in rob:
+        if not isinstance(rob["file"], str):
+            raise ConfigError(f"{where}: [robot] file must be a path string, got {rob['file']!r}")
+        robot = load_robot(Path(base_dir) / rob["file"])
+    else:
+        robot = paper_robot()
+    changes = {k: numeric(v, f"{where}: [robot] {k}") for k, v in rob.items()
+               if k not in ("file", "broken")}  # fmt: skip
+    if changes:
+        try:
+            robot = robot.replace(**changes)
+        except ValueError as err:
+            raise ConfigError(f"{where}: [robot] {err}") from None
+    m = robot.n_cables
+    broken = rob["broken"]
+    lo = 0 if intact_ok else 1
+    if isinstance(broken, bool) or not isinstance(broken, int) or not lo <= broken <= m:
+        expected = (
+            f"0 (intact) or a cable number 1..{m}"
+            if intact_ok
+            else (f"the failing cable's number 1..{m}")
+        )
+        raise ConfigError(
+            f"{where}: [robot] broken: expected {expected} (1-based, as in the paper), "
+            f"got {broken!r}"
+        )
+    return robot, broken
+
+
 def sweep_from_dict(
     data: dict[str, Any], where: str = "<sweep>", *, base_dir: str | Path = ".", text: str = ""
 ):
@@ -248,7 +284,6 @@ def sweep_from_dict(
     Returns ``(spec, chunk_items)``. Every problem raises :class:`ConfigError` naming the
     file, the table and key, and the fix, before any work is done.
     """
-    from jaxcable.robot import paper_robot
     from jaxcable.sweep import (
         DEFAULT_CHUNK_ITEMS,
         PARAM_UNITS,
@@ -269,31 +304,8 @@ def sweep_from_dict(
             raise ConfigError(f"{where}: '{key}' must be a string, got {data[key]!r}")
 
     # [robot]: a file (default the paper's) with overrides, and the broken cable.
-    rob = _keys(data.get("robot", {}), "robot", ("file", "broken") + ROBOT_KEYS + ACTUATOR_KEYS,
-                where, required=("broken",))  # fmt: skip
-    if "file" in rob:
-        if not isinstance(rob["file"], str):
-            raise ConfigError(f"{where}: [robot] file must be a path string, got {rob['file']!r}")
-        robot = load_robot(Path(base_dir) / rob["file"])
-    else:
-        robot = paper_robot()
-    changes = {
-        k: numeric(v, f"{where}: [robot] {k}")
-        for k, v in rob.items()
-        if k not in ("file", "broken")
-    }
-    if changes:
-        try:
-            robot = robot.replace(**changes)
-        except ValueError as err:
-            raise ConfigError(f"{where}: [robot] {err}") from None
+    robot, broken = _robot_table(data, where, base_dir, intact_ok=True)
     m = robot.n_cables
-    broken = rob["broken"]
-    if isinstance(broken, bool) or not isinstance(broken, int) or not 0 <= broken <= m:
-        raise ConfigError(
-            f"{where}: [robot] broken: expected 0 (intact) or a cable number 1..{m} (1-based, "
-            f"as in the paper), got {broken!r}"
-        )
     if broken and m - 1 < 3:
         raise ConfigError(f"{where}: [robot] broken: {m} cables minus one leave fewer than 3")
     broken_index = None if broken == 0 else broken - 1
@@ -451,7 +463,6 @@ def case_from_dict(data: dict[str, Any], where: str = "<case>", *, base_dir: str
     (``docs/recovery.md``); every problem raises :class:`ConfigError` naming the key and fix."""
     import jax.numpy as jnp
 
-    from jaxcable.robot import paper_robot
     from jaxcable.simulate import FailureCase, Settings
     from jaxcable.workspace import slice_barycentre, static_equilibrium
 
@@ -461,23 +472,8 @@ def case_from_dict(data: dict[str, Any], where: str = "<case>", *, base_dir: str
             f"{where}: unknown table(s) or key(s) {sorted(extra)}; expected some of "
             f"{list(_CASE_TOP)} (see {CASE_DOC})"
         )
-    rob = _keys(data.get("robot", {}), "robot", ("file", "broken") + ROBOT_KEYS + ACTUATOR_KEYS,
-                where, required=("broken",))  # fmt: skip
-    robot = load_robot(Path(base_dir) / rob["file"]) if "file" in rob else paper_robot()
-    changes = {k: numeric(v, f"{where}: [robot] {k}") for k, v in rob.items()
-               if k not in ("file", "broken")}  # fmt: skip
-    if changes:
-        try:
-            robot = robot.replace(**changes)
-        except ValueError as err:
-            raise ConfigError(f"{where}: [robot] {err}") from None
+    robot, broken = _robot_table(data, where, base_dir, intact_ok=False)
     m = robot.n_cables
-    broken = rob["broken"]
-    if isinstance(broken, bool) or not isinstance(broken, int) or not 1 <= broken <= m:
-        raise ConfigError(
-            f"{where}: [robot] broken: expected the failing cable's number 1..{m} (1-based, as "
-            f"in the paper), got {broken!r}"
-        )
     if np.any(np.asarray(robot.jm) <= 0):
         raise ConfigError(f"{where}: [robot] jm: the simulation needs a positive motor inertia")
 
