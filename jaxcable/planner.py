@@ -210,8 +210,7 @@ def line_step(
     kp,
     kd,
     max_replans,
-    candidates=12,
-    samples=24,
+    back_plan: LineState | None = None,
 ):
     r"""One control step along the line.
 
@@ -224,8 +223,11 @@ def line_step(
         resolution: positions are rounded down along the line to this step [m] for the limits
             (0: exact).
         kp, kd: feedback gains on the polynomial's position and speed [1/s^2, 1/s].
-        max_replans: static bound on new polynomials; candidates, samples: of
-            :func:`line_plan_checked` (static).
+        max_replans: static bound on new polynomials.
+        back_plan: the plan from rest at ``r`` (:func:`line_plan_checked` with ``v = 0``) to
+            use if scenario 3 stops here; None computes it when needed. A caller that also
+            plans other lines can compute one plan per step and pass it (under ``jax.vmap``
+            every ``lax.cond`` runs both branches, so this halves the planning cost).
 
     Returns:
         ``(new_state, a_along, done, lo, hi)``: the commanded acceleration along ``state.d``,
@@ -270,9 +272,11 @@ def line_step(
     can_replan = state.replans < max_replans
 
     def plan_back():
-        return line_plan_checked(limits_fn, r, v * 0, sp, t, candidates=candidates,
-                                 samples=samples, replans=state.replans + 1,
-                                 scenario=jnp.maximum(state.scenario, 3))[0]  # fmt: skip
+        plan = back_plan
+        if plan is None:
+            plan = line_plan_checked(limits_fn, r, v * 0, sp, t)[0]
+        return dataclasses.replace(plan, replans=state.replans + 1,
+                                   scenario=jnp.maximum(state.scenario, 3))  # fmt: skip
 
     mode = jnp.where(start_brake, BRAKE, state.mode)
     mode = jnp.where(at_p, FINAL, mode)

@@ -273,11 +273,17 @@ def simulate(robot: CableRobot, case: FailureCase, settings: Settings = Settings
         since = t - (case.t_fail + settings.detection_delay)
         end_connect = (phase == 1) & ((v_perp < settings.connect_threshold)
                                       | (since >= settings.max_connect_s))  # fmt: skip
-        # Planned only when the connecting path ends (lax.cond: skipped otherwise under jit;
-        # under vmap both branches run, which is correct, only slower).
-        line = jax.lax.cond(
-            end_connect, lambda: line_plan_checked(lim, r_est, v_est, sp, t)[0], lambda: carry.line
-        )
+        # One planning search per step at most, for whichever plan may be due: the first line
+        # when the connecting path ends (from the measured velocity), or the way back after a
+        # stop past the SP (from rest; stops only happen at sv <= 0). lax.cond skips it
+        # otherwise under jit; under vmap both branches run (correct, slower).
+        sv = jnp.dot(v_est, carry.line.d)
+        need = end_connect | ((phase == 2) & (sv <= 0))
+        v_plan = jnp.where(end_connect, v_est, 0.0 * v_est)
+        plan = jax.lax.cond(need, lambda: line_plan_checked(lim, r_est, v_plan, sp, t)[0],
+                            lambda: carry.line)  # fmt: skip
+        line = jax.tree_util.tree_map(lambda a, b: jnp.where(end_connect, a, b), plan,
+                                      carry.line)  # fmt: skip
         phase = jnp.where(end_connect, 2, phase)
         t_line = jnp.where(end_connect, t, carry.t_line)
 
@@ -285,6 +291,7 @@ def simulate(robot: CableRobot, case: FailureCase, settings: Settings = Settings
         new_line, a_along, done, lo, hi = line_step(
             line, r_est, v_est, t, sp, lim, resolution=settings.limits_resolution,
             kp=settings.kp_line, kd=settings.kd_line, max_replans=settings.max_replans,
+            back_plan=plan,
         )  # fmt: skip
         in_line = phase == 2
         line = jax.tree_util.tree_map(lambda a, b: jnp.where(in_line, a, b), new_line, line)
