@@ -225,9 +225,12 @@ def _plot(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from jaxcable.plots import plot_dataset
     from jaxcable.store import open_sweep
 
+    from pathlib import Path
+
     sel = _pairs(args.sel, "--sel", parser)
     ds = open_sweep(args.store)
     fig = plot_dataset(ds, args.var, sel=sel)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=args.dpi)
     print(f"{args.out}: drawn from {args.store}")
     return 0

@@ -212,7 +212,7 @@ def run_sweep(
 
     Args:
         spec: the sweep.
-        path: the store directory (created; its parent must exist).
+        path: the store directory (created, with its parents).
         chunk_items: items per chunk for a new store (a resumed store keeps its own chunks).
         overwrite: replace a store of a different sweep (never needed to resume).
         progress: show a progress bar (items per second and time left) on stderr.
@@ -224,6 +224,7 @@ def run_sweep(
     from tqdm.auto import tqdm
 
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if path.exists() and overwrite:
         shutil.rmtree(path) if path.is_dir() else path.unlink()
