@@ -222,10 +222,10 @@ def _pairs(items: list[str], flag: str, parser) -> dict:
 
 
 def _plot(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from pathlib import Path
+
     from jaxcable.plots import plot_dataset
     from jaxcable.store import open_sweep
-
-    from pathlib import Path
 
     sel = _pairs(args.sel, "--sel", parser)
     ds = open_sweep(args.store)
