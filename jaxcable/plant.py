@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcable._small import solve3 as _solve3
+from jaxcable.kinematics import structure_matrix
 from jaxcable.robot import CableRobot
 
 __all__ = ["PlantState", "plant_tensions", "plant_derivatives", "plant_step", "rest_state",
@@ -139,9 +140,7 @@ def plant_derivatives(robot, state, c, l0, alive, stab_omega):
     torque)."""
     c = c * alive
     tau, taut = plant_tensions(robot, state, c, l0, alive, stab_omega)
-    vec = robot.anchors - state.r[None, :]
-    u = vec / jnp.sqrt(jnp.sum(vec * vec, axis=1))[:, None]
-    rdd = (tau @ u) / robot.mass + robot.gravity
+    rdd = structure_matrix(robot.anchors, state.r) @ tau / robot.mass + robot.gravity
     thdd = (-robot.b * state.omega + c + robot.rho * tau) / robot.jm
     return rdd, thdd, tau, taut
 

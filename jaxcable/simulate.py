@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxcable.connecting import connect_iterative, connect_lp, moving_frame
-from jaxcable.kinematics import direct_kinematics
+from jaxcable.kinematics import direct_kinematics, structure_matrix
 from jaxcable.limits import limits_kernel
 from jaxcable.planner import LineState, line_plan, line_plan_checked, line_step
 from jaxcable.plant import PlantState, plant_step, rest_state
@@ -194,9 +194,7 @@ class _Carry(NamedTuple):
 def _distribute(robot, r, a, alive):
     r"""Tensions for the force ``m (a - g)`` closest to the middle of the bounds (live cables),
     and whether they had to be clipped."""
-    vec = robot.anchors - r[None, :]
-    u = vec / jnp.sqrt(jnp.sum(vec * vec, axis=1))[:, None]
-    s = u.T * alive[None, :]
+    s = structure_matrix(robot.anchors, r) * alive[None, :]
     mid = 0.5 * (robot.tau_min + robot.tau_max) * alive
     w = robot.mass * (a - robot.gravity)
     corr = jnp.linalg.solve(s @ s.T, w - s @ mid)
@@ -221,9 +219,7 @@ def _torques(robot, r, v, a, tau, alive):
 
 def _velocity(robot, r, omega, alive):
     """Least-squares velocity from the motor speeds: ``-S^T v = rho omega`` (live cables)."""
-    vec = robot.anchors - r[None, :]
-    u = vec / jnp.sqrt(jnp.sum(vec * vec, axis=1))[:, None]
-    s = u.T * alive[None, :]
+    s = structure_matrix(robot.anchors, r) * alive[None, :]
     return jnp.linalg.solve(s @ s.T, -(s @ (robot.rho * omega * alive)))
 
 
@@ -315,9 +311,8 @@ def simulate(robot: CableRobot, case: FailureCase, settings: Settings = Settings
         tau_cmd = jnp.where((phase == 1) & conn.ok, conn.tau, tau_cmd)
         # The acceleration the (clipped) tensions give: the torques of eq. 7 are computed for
         # it, so that the plant's tensions follow the commanded ones instead of fighting them.
-        vec = robot.anchors - r_est[None, :]
-        u = vec / jnp.sqrt(jnp.sum(vec * vec, axis=1))[:, None]
-        a_ach = (alive_c * tau_cmd) @ u / robot.mass + robot.gravity
+        s_est = structure_matrix(robot.anchors, r_est)
+        a_ach = s_est @ (alive_c * tau_cmd) / robot.mass + robot.gravity
         c, sat = _torques(robot, r_est, v_est, a_ach, tau_cmd, alive_c)
         c = c * alive_p  # the broken motor is decoupled with zero torque from the failure on
 
