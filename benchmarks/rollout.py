@@ -51,14 +51,15 @@ def main() -> None:
     import numpy as np
 
     from jaxcable import __version__
-    from jaxcable.config import load_case
-    from jaxcable.connecting import connect_lp
+    from jaxcable.io import load_case
+    from jaxcable.recovery import simulate
+    from jaxcable.recovery.connecting import connect_lp
     from jaxcable.reference import connect_lp_highs
-    from jaxcable.simulate import simulate
 
     print(f"jaxcable {__version__}, jax {jax.__version__}, {jax.devices()}, "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores")  # fmt: skip
-    robot, case, settings, _ = load_case(ROOT / "sweeps" / "paper_case.toml")
+    loaded = load_case(ROOT / "sweeps" / "paper_case.toml")
+    robot, case, settings = loaded.robot, loaded.case, loaded.settings
     sim = jax.jit(simulate)
     t = time.perf_counter()
     jax.block_until_ready(sim(robot, case, settings))

@@ -42,8 +42,8 @@ def main() -> None:
 
     from jaxcable import __version__
     from jaxcable.cli import main as cli
+    from jaxcable.model import paper_robot
     from jaxcable.reference import HighsLimits, limits_linprog
-    from jaxcable.robot import paper_robot
 
     t_import = time.perf_counter() - t0
     print(f"jaxcable {__version__}, jax {jax.__version__}, {jax.devices()}, "

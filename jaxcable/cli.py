@@ -20,24 +20,27 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from jaxcable.config import ConfigError
-from jaxcable.store import StoreError
+from jaxcable.errors import JaxcableError
 
 PAPER_SP = (0.55, 0.6, 0.3)
 PAPER_FAILURE_POINT = (1.85, 0.55, 0.3)
 
 
 def _version() -> str:
-    from jaxcable import __version__
+    from jaxcable._version import __version__
 
     return __version__
 
 
 def _add_set(parser: argparse.ArgumentParser, kind: str, example: str) -> None:
     parser.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
         help=f"override a {kind}-file value (TOML syntax), e.g. --set {example}; repeatable",
-    )  # fmt: skip
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -87,9 +90,12 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", required=True, metavar="STORE", help="output Zarr store (directory)")
     _add_set(sw, "sweep", "grid.x.num=2401")
     sw.add_argument(
-        "--chunk-items", type=int, default=None, metavar="N",
+        "--chunk-items",
+        type=int,
+        default=None,
+        metavar="N",
         help="limit pairs per chunk (bounds memory; default from the file or 1048576)",
-    )  # fmt: skip
+    )
     sw.add_argument("--overwrite", action="store_true", help="replace a store of another sweep")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -105,13 +111,18 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("store", metavar="STORE", help="Zarr store written by `jaxcable sweep`")
     pl.add_argument("--out", required=True, metavar="FILE", help="image file (.png, .pdf, .svg)")
     pl.add_argument(
-        "--var", default="a_max", choices=("a_max", "a_min", "both"),
+        "--var",
+        default="a_max",
+        choices=("a_max", "a_min", "both"),
         help="maps: which limit to draw (default a_max, Fig. 5; a_min is Fig. 6)",
-    )  # fmt: skip
+    )
     pl.add_argument(
-        "--sel", action="append", default=[], metavar="NAME=VALUE",
+        "--sel",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
         help="pick one value of an extra dimension (e.g. --sel rho=0.03); repeatable",
-    )  # fmt: skip
+    )
     pl.add_argument("--dpi", type=int, default=150)
 
     sm = sub.add_parser(
@@ -143,13 +154,17 @@ def _parser() -> argparse.ArgumentParser:
     fg.add_argument("--sweeps", default="sweeps", metavar="DIR", help="sweep files (sweeps/)")
     fg.add_argument("--out-dir", default="figures", metavar="DIR", help="figures (figures/)")
     fg.add_argument(
-        "--work", default=None, metavar="DIR",
+        "--work",
+        default=None,
+        metavar="DIR",
         help="keep the stores here (default: a temporary directory, removed afterwards)",
-    )  # fmt: skip
+    )
     fg.add_argument(
-        "--readme", default="README.md", metavar="FILE",
+        "--readme",
+        default="README.md",
+        metavar="FILE",
         help="README whose paper-comparison block is rewritten ('' to skip)",
-    )  # fmt: skip
+    )
     return parser
 
 
@@ -163,16 +178,17 @@ def _sweep(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     _x64()  # before the robot is built: its leaves take the default float dtype
     import jax
 
-    from jaxcable.config import load_sweep
+    from jaxcable.io.sweep_file import load_sweep
 
-    spec, chunk_items = load_sweep(args.config, args.overrides)  # errors before any work
+    loaded = load_sweep(args.config, args.overrides)  # errors before any work
+    spec, chunk_items = loaded.spec, loaded.chunk_items
     if args.chunk_items is not None:
         if args.chunk_items < 1:
             parser.error(f"--chunk-items: expected a positive integer, got {args.chunk_items}")
         chunk_items = args.chunk_items
 
-    from jaxcable.store import run_sweep
-    from jaxcable.sweep import plan
+    from jaxcable.io.store import run_sweep
+    from jaxcable.maps.engine import plan
 
     layout = plan(spec, chunk_items)
     devices = jax.local_devices()
@@ -184,9 +200,12 @@ def _sweep(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     )
     try:
         rep = run_sweep(
-            spec, args.out, chunk_items=chunk_items, overwrite=args.overwrite,
+            spec,
+            args.out,
+            chunk_items=chunk_items,
+            overwrite=args.overwrite,
             progress=not args.no_progress,
-        )  # fmt: skip
+        )
     except KeyboardInterrupt:
         print(
             f"jaxcable: interrupted; completed chunks are kept in {args.out}. Run the same "
@@ -224,8 +243,8 @@ def _pairs(items: list[str], flag: str, parser) -> dict:
 def _plot(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from pathlib import Path
 
-    from jaxcable.plots import plot_dataset
-    from jaxcable.store import open_sweep
+    from jaxcable.io.store import open_sweep
+    from jaxcable.report.plots import plot_dataset
 
     sel = _pairs(args.sel, "--sel", parser)
     ds = open_sweep(args.store)
@@ -245,26 +264,30 @@ def _simulate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     _x64()
     import jax
 
-    from jaxcable.config import load_case
-    from jaxcable.simulate import simulate
-    from jaxcable.store import summary_dict, trajectory_dataset
+    from jaxcable.errors import StoreError
+    from jaxcable.io.case_file import load_case
+    from jaxcable.recovery.dataset import summary_dict, trajectory_dataset
+    from jaxcable.recovery.rollout import simulate
 
-    robot, case, settings, info = load_case(args.config, args.overrides)
+    loaded = load_case(args.config, args.overrides)
+    robot, case, settings, info = loaded.robot, loaded.case, loaded.settings, loaded.info
     out = Path(args.out) if args.out else None
     if out is not None and out.exists() and not args.overwrite:
-        raise StoreError(f"{out}: exists; choose another --out or pass --overwrite")
+        raise StoreError(f"{out}: exists", cli_fix="choose another --out or pass --overwrite")
     t0 = time.perf_counter()
-    traj, summary = jax.jit(simulate)(robot, case, settings)
+    traj, summary = simulate(robot, case, settings)
     summary = jax.block_until_ready(summary)
     seconds = time.perf_counter() - t0
     result = summary_dict(summary)
     if args.summary_json:
         print(json.dumps(result))
     else:
-        print(f"{info['name']}: cable {info['broken_cable']} fails at {float(case.t_fail):g} s; "
-              f"safe pose {[round(float(x), 4) for x in case.sp]} m ({info['sp_source']}); "
-              f"{settings.steps} control steps in {seconds:.2f} s "
-              "(compilation included)")  # fmt: skip
+        print(
+            f"{info['name']}: cable {info['broken_cable']} fails at {float(case.t_fail):g} s; "
+            f"safe pose {[round(float(x), 4) for x in case.sp]} m ({info['sp_source']}); "
+            f"{settings.steps} control steps in {seconds:.2f} s "
+            "(compilation included)"
+        )
         width = max(len(k) for k in result)
         for key, value in result.items():
             print(f"  {key:<{width}}  {value}")
@@ -276,155 +299,27 @@ def _simulate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
-_BEGIN = "<!-- paper-comparison:begin (generated by `jaxcable figures`; do not edit) -->"
-_END = "<!-- paper-comparison:end -->"
-
-
-_RBEGIN = "<!-- recovery-comparison:begin (generated by `jaxcable figures`; do not edit) -->"
-_REND = "<!-- recovery-comparison:end -->"
-
-
-def replace_block(text: str, block: str, begin: str = _BEGIN, end: str = _END) -> str:
-    """``text`` with the generated block between the ``begin`` and ``end`` markers replaced."""
-    if begin not in text or end not in text:
-        raise ConfigError(f"README: markers {begin!r} and {end!r} not found")
-    head, rest = text.split(begin, 1)
-    _, tail = rest.split(end, 1)
-    return f"{head}{begin}\n{block}{end}{tail}"
-
-
-#: The failure cases of the recovery figures: README name -> case file in sweeps/.
-RECOVERY_CASES = {
-    "paper_case": "paper_case",
-    "cmin_1.1": "paper_case_cmin_1.1",
-    "cmin_1.4": "paper_case_cmin_1.4",
-    "taumax_32": "paper_case_taumax_32",
-    "taumax_37": "paper_case_taumax_37",
-}
-
-
-def recovery_results(sweeps):
-    """Run the recovery cases and Fig. 8; returns ``(runs, fig8)`` for the figures and the
-    README (``runs``: name -> (summary dict, dataset))."""
-    from pathlib import Path
-
-    import jax
-    import jax.numpy as jnp
-
-    from jaxcable.comparison import FIG8
-    from jaxcable.config import load_case
-    from jaxcable.simulate import Settings, line_rollout, simulate
-    from jaxcable.store import summary_dict, trajectory_dataset
-
-    sim = jax.jit(simulate)
-    runs = {}
-    for name, file in RECOVERY_CASES.items():
-        robot, case, settings, info = load_case(Path(sweeps) / f"{file}.toml")
-        info["t_fail"] = float(case.t_fail)
-        traj, summary = sim(robot, case, settings)
-        runs[name] = (summary_dict(summary), trajectory_dataset(robot, traj, summary, info))
-        if name == "paper_case":
-            paper = (robot, case)
-    robot, case = paper
-    e = case.r_fail - case.sp
-    e = e / jnp.linalg.norm(e)
-    roll = jax.jit(line_rollout, static_argnames="settings")
-    fig8 = {
-        d: roll(
-            robot, case.sp + d * e, -0.64 * e, case.sp, case.broken, settings=Settings(duration=3.0)
-        )
-        for d in FIG8
-    }
-    return runs, fig8
-
-
 def _figures(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    import tempfile
-    from pathlib import Path
-
     _x64()
-    from jaxcable.config import load_sweep
+    from jaxcable.report.figures import make_figures
 
-    sweeps = Path(args.sweeps)
-    specs = {n: load_sweep(sweeps / f"{n}.toml") for n in ("fig5_fig6", "fig7", "fig5_margin")}
-    from jaxcable import comparison
-    from jaxcable.plots import plot_lines, plot_maps
-    from jaxcable.store import open_sweep, run_sweep
-
-    out_dir = Path(args.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        work = Path(args.work or tmp)
-        work.mkdir(parents=True, exist_ok=True)
-        ds = {}
-        for name, (spec, chunk_items) in specs.items():
-            store = work / f"{name}.zarr"
-            rep = run_sweep(spec, store, chunk_items=chunk_items, progress=False)
-            print(f"{store}: {rep.items:,} pairs in {rep.seconds:.2f} s", file=sys.stderr)
-            ds[name] = open_sweep(store).load()
-        for path, fig in (
-            (out_dir / "fig5_max_accel.png", plot_maps(ds["fig5_fig6"], "a_max")),
-            (out_dir / "fig6_min_accel.png", plot_maps(ds["fig5_fig6"], "a_min")),
-            (out_dir / "fig7_lines.png", plot_lines(ds["fig7"])),
-        ):
-            fig.savefig(path, dpi=120)
-            print(f"{path}: written")
-        block = comparison.comparison_markdown(
-            comparison.map_summary(ds["fig5_fig6"]),
-            comparison.margin_summary(ds["fig5_margin"]),
-            comparison.lines_summary(ds["fig7"]),
-        )
+    block, recovery = make_figures(
+        args.sweeps, args.out_dir, work=args.work, readme=args.readme or None
+    )
     print(block)
-    recovery = _recovery_figures(sweeps, out_dir)
     print(recovery)
-    if args.readme:
-        readme = Path(args.readme)
-        text = replace_block(readme.read_text(), block)
-        readme.write_text(replace_block(text, recovery, _RBEGIN, _REND))
-        print(f"{readme}: paper comparisons updated")
     return 0
-
-
-def _recovery_figures(sweeps, out_dir) -> str:
-    """Figs. 8-15 into ``out_dir``; returns the README's recovery comparison block."""
-    from jaxcable import comparison, plots
-    from jaxcable.config import load_robot
-    from jaxcable.workspace import slice_mask
-
-    runs, fig8 = recovery_results(sweeps)
-    ds = runs["paper_case"][1]
-    robot = load_robot(sweeps / "robots" / "paper.toml")
-    z_sp = float(ds["r"].values[-1, 2])
-    boundary = slice_mask(robot, z_sp, int(ds.attrs["case_broken_cable"]) - 1, n=241,
-                          bounded=True)  # fmt: skip
-    t32, t37 = runs["taumax_32"][1], runs["taumax_37"][1]
-    c11, c14 = runs["cmin_1.1"][1], runs["cmin_1.4"][1]
-    figures = {
-        "fig8_motion_laws.png": plots.plot_motion_laws(fig8),
-        "fig9_xy.png": plots.plot_xy(ds, boundary),
-        "fig10_3d.png": plots.plot_3d(ds),
-        "fig11_coordinates.png": plots.plot_series(ds, "r", "Fig. 11: end-effector coordinates "
-                                                   "(dashed: phase changes)"),  # fmt: skip
-        "fig12_tensions.png": plots.plot_series(ds, "tension", "Fig. 12: cable tensions"),
-        "fig13_torques.png": plots.plot_series(ds, "torque", "Fig. 13: motor torques"),
-        "fig14_taumax.png": plots.plot_pair(t32, t37, "tension", ("(a) tau_max = 32 N",
-                                            "(b) tau_max = 37 N"), "Fig. 14: cable tensions"),
-        "fig15_cmin.png": plots.plot_pair(c11, c14, "torque", ("(a) c_min = -1.1 N m",
-                                          "(b) c_min = -1.4 N m"), "Fig. 15: motor torques"),
-    }  # fmt: skip
-    for name, fig in figures.items():
-        fig.savefig(out_dir / name, dpi=110)
-        print(f"{out_dir / name}: written")
-    return comparison.recovery_markdown(runs, fig8)
 
 
 def _limits(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     _x64()
     import numpy as np
 
-    import jaxcable as jc
+    from jaxcable.io.robot_file import load_robot
+    from jaxcable.limits import accel_limits
+    from jaxcable.model import paper_robot
 
-    robot = jc.load_robot(args.robot) if args.robot else jc.paper_robot()
+    robot = load_robot(args.robot) if args.robot else paper_robot()
     m = robot.n_cables
     if not 0 <= args.broken <= m:
         parser.error(f"--broken: expected 0 (intact) or a cable number 1..{m}, got {args.broken}")
@@ -440,9 +335,9 @@ def _limits(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     r[-1] = sp  # exactly the SP
     d = np.broadcast_to(sp - start, r.shape)
     v = args.speed * d / np.linalg.norm(sp - start)
-    prev = jc.accel_limits(robot, r, d, v, broken=broken, actuator=False)
-    exact = jc.accel_limits(robot, r, d, v, broken=broken, actuator=True)
-    iterative = jc.accel_limits(robot, r, d, v, broken=broken, method="iterative")
+    prev = accel_limits(robot, r, d, v, broken=broken, actuator=False)
+    exact = accel_limits(robot, r, d, v, broken=broken, actuator=True)
+    iterative = accel_limits(robot, r, d, v, broken=broken, method="iterative")
     dist = np.linalg.norm(r - sp, axis=1)
 
     label = "intact robot" if broken is None else f"cable {args.broken} broken"
@@ -480,15 +375,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
-    from jaxcable.plots import PlotError
-
-    commands = {"limits": _limits, "sweep": _sweep, "plot": _plot, "figures": _figures,
-                "simulate": _simulate}  # fmt: skip
+    commands = {
+        "limits": _limits,
+        "sweep": _sweep,
+        "plot": _plot,
+        "figures": _figures,
+        "simulate": _simulate,
+    }
     try:
         if args.command in commands:
             return commands[args.command](args, parser)
-    except (ConfigError, StoreError, PlotError) as err:
-        print(f"jaxcable: error: {err}", file=sys.stderr)
+    except JaxcableError as err:
+        print(f"jaxcable: error: {err.cli_message()}", file=sys.stderr)
         return 2
     parser.error(f"unknown command {args.command!r}")
     return 2

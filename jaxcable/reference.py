@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxcable.robot import CableRobot
+from jaxcable.model.robot import CableRobot
 
 __all__ = ["lp_data", "limits_linprog", "HighsLimits"]
 
@@ -145,8 +145,9 @@ class HighsLimits:
         return out[0], out[1], True
 
 
-def lcp_tensions(robot: CableRobot, r, v, theta, omega, c, l0, alive, stab_omega,
-                 iterations: int = 20000) -> np.ndarray:  # fmt: skip
+def lcp_tensions(
+    robot: CableRobot, r, v, theta, omega, c, l0, alive, stab_omega, iterations: int = 20000
+) -> np.ndarray:
     r"""The plant's cable tensions (:mod:`jaxcable.plant`) by projected Gauss-Seidel on the
     LCP ``tau >= 0, A tau - b >= 0, tau . (A tau - b) = 0`` in NumPy (an independent method:
     iterative, no enumeration). ``A`` is positive definite, so it converges to the solution."""
@@ -165,7 +166,7 @@ def lcp_tensions(robot: CableRobot, r, v, theta, omega, c, l0, alive, stab_omega
     q = -(u @ g) + (v @ v - ldot**2) / length - rho * (np.asarray(c) - b * np.asarray(omega)) / jm
     rhs = q - beta
     big_a = (u @ u.T) / mass + np.diag(rho**2 / jm)
-    from jaxcable.plant import SLACK_TOL
+    from jaxcable.recovery.plant import SLACK_TOL
 
     active = (np.asarray(alive) > 0) & (gap > -SLACK_TOL)
     tau = np.zeros(len(a))
@@ -182,7 +183,7 @@ def connect_lp_highs(robot: CableRobot, r, v, sp, broken: int, actuator: bool = 
     the broken cable at zero, torque rows. Returns ``(force, tau)`` or None if infeasible."""
     from scipy.optimize import linprog
 
-    from jaxcable.connecting import TIE, moving_frame
+    from jaxcable.recovery.connecting import TIE, moving_frame
 
     d, y, z, _ = (np.asarray(x) for x in moving_frame(*(np.asarray(x) for x in (r, v, sp))))
     a = np.asarray(robot.anchors, float)
@@ -207,11 +208,20 @@ def connect_lp_highs(robot: CableRobot, r, v, sp, broken: int, actuator: bool = 
                 continue
             a_ub += [big_c[i], -big_c[i]]
             b_ub += [robot.c_max[i] - c0[i], c0[i] - robot.c_min[i]]
-    bounds = [(0.0, 0.0) if i == broken else (float(robot.tau_min[i]), float(robot.tau_max[i]))
-              for i in range(len(a))]  # fmt: skip
-    res = linprog(y @ s + TIE * (d @ s), A_ub=np.array(a_ub, float), b_ub=np.array(b_ub, float),
-                  A_eq=(z @ s)[None, :], b_eq=[-(z @ mg)], bounds=bounds, method="highs",
-                  options={"primal_feasibility_tolerance": 1e-10})  # fmt: skip
+    bounds = [
+        (0.0, 0.0) if i == broken else (float(robot.tau_min[i]), float(robot.tau_max[i]))
+        for i in range(len(a))
+    ]
+    res = linprog(
+        y @ s + TIE * (d @ s),
+        A_ub=np.array(a_ub, float),
+        b_ub=np.array(b_ub, float),
+        A_eq=(z @ s)[None, :],
+        b_eq=[-(z @ mg)],
+        bounds=bounds,
+        method="highs",
+        options={"primal_feasibility_tolerance": 1e-10},
+    )
     if res.status == 2:
         return None
     if res.status != 0:

@@ -7,25 +7,28 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxcable import comparison
-from jaxcable import sweep as sw
-from jaxcable.cli import _BEGIN, _END, main, replace_block
-from jaxcable.config import load_sweep
-from jaxcable.plots import PlotError, line_envelope, plot_dataset, plot_lines, plot_maps, select
+from jaxcable import maps as sw
+from jaxcable.cli import main
+from jaxcable.errors import PlotError
+from jaxcable.io import load_sweep
+from jaxcable.report import comparison
+from jaxcable.report.figures import MAP_BLOCK, replace_block
+from jaxcable.report.plots import line_envelope, plot_dataset, plot_lines, plot_maps, select
 
+_BEGIN, _END = MAP_BLOCK
 ROOT = Path(__file__).resolve().parent.parent
 SWEEPS = ROOT / "sweeps"
 
 
 @pytest.fixture(scope="module")
 def maps():
-    spec, _ = load_sweep(SWEEPS / "fig5_fig6.toml", ["grid.x.num=49", "grid.y.num=33"])
+    spec = load_sweep(SWEEPS / "fig5_fig6.toml", ["grid.x.num=49", "grid.y.num=33"]).spec
     return sw.compute(spec)
 
 
 @pytest.fixture(scope="module")
 def lines():
-    spec, _ = load_sweep(SWEEPS / "fig7.toml", ["lines.distance.step=0.1"])
+    spec = load_sweep(SWEEPS / "fig7.toml", ["lines.distance.step=0.1"]).spec
     return sw.compute(spec)
 
 
@@ -66,21 +69,23 @@ def test_lines_are_red_blue_and_black(lines):
 
 
 def test_selection_errors_name_the_dimension():
-    spec, _ = load_sweep(SWEEPS / "rho_sweep.toml", ["grid.x.num=9", "grid.y.num=7"])
+    spec = load_sweep(SWEEPS / "rho_sweep.toml", ["grid.x.num=9", "grid.y.num=7"]).spec
     ds = sw.compute(spec)
-    with pytest.raises(PlotError, match=r"one value of \['rho'\].*--sel rho=0.02"):
+    with pytest.raises(PlotError, match=r"one value of \['rho'\].*sel=\{'rho': 0.02\}") as info:
         plot_dataset(ds)
+    # Library terms in the message, the command line's in cli_message().
+    assert "--sel" not in str(info.value) and "--sel rho=0.02" in info.value.cli_message()
     assert plot_dataset(ds, sel={"rho": 0.031}).axes  # nearest value 0.03
     assert float(select(ds, {"rho": 0.031}, keep=("actuator", "x", "y")).rho) == 0.03
-    with pytest.raises(PlotError, match="no such dimension"):
+    with pytest.raises(PlotError, match="'height' is no dimension"):
         select(ds, {"height": 1.0})
-    with pytest.raises(PlotError, match="--var"):
+    with pytest.raises(PlotError, match="var: expected a_max, a_min or both"):
         plot_maps(ds, "a_mid", sel={"rho": 0.03})
 
 
 def test_plot_cli_errors(tmp_path, capsys):
-    spec, _ = load_sweep(SWEEPS / "rho_sweep.toml", ["grid.x.num=9", "grid.y.num=7"])
-    from jaxcable.store import run_sweep
+    spec = load_sweep(SWEEPS / "rho_sweep.toml", ["grid.x.num=9", "grid.y.num=7"]).spec
+    from jaxcable.io.store import run_sweep
 
     run_sweep(spec, tmp_path / "r.zarr", progress=False)
     assert main(["plot", str(tmp_path / "r.zarr"), "--out", str(tmp_path / "a.png")]) == 2
@@ -89,13 +94,14 @@ def test_plot_cli_errors(tmp_path, capsys):
     assert main(["plot", str(tmp_path / "r.zarr"), "--sel", "rho=0.04", "--out", str(out)]) == 0
     assert out.stat().st_size > 10_000
     assert main(["plot", str(tmp_path / "none.zarr"), "--out", str(out)]) == 2
-    assert "not a Zarr store" in capsys.readouterr().err
+    assert "not a jaxcable store" in capsys.readouterr().err
 
 
 def test_readme_comparison_matches_the_shipped_sweeps():
     data = {}
     for name in ("fig5_fig6", "fig7", "fig5_margin"):
-        spec, chunk = load_sweep(SWEEPS / f"{name}.toml")
+        sf = load_sweep(SWEEPS / f"{name}.toml")
+        spec, chunk = sf.spec, sf.chunk_items
         data[name] = sw.compute(spec, chunk)
     block = comparison.comparison_markdown(
         comparison.map_summary(data["fig5_fig6"]),

@@ -14,14 +14,15 @@ import numpy as np
 import pytest
 
 import jaxcable as jc
-from jaxcable import planner as pl
 from jaxcable.cli import main
-from jaxcable.config import ConfigError, load_case
-from jaxcable.connecting import connect_iterative, connect_lp, moving_frame
-from jaxcable.plant import plant_derivatives, plant_tensions, rest_state
+from jaxcable.errors import ConfigError
+from jaxcable.io import load_case
+from jaxcable.limits import slice_barycentre, static_equilibrium
+from jaxcable.recovery import FailureCase, Settings, line_rollout, simulate
+from jaxcable.recovery import planner as pl
+from jaxcable.recovery.connecting import connect_iterative, connect_lp, moving_frame
+from jaxcable.recovery.plant import plant_derivatives, plant_tensions, rest_state
 from jaxcable.reference import connect_lp_highs, lcp_tensions
-from jaxcable.simulate import FailureCase, Settings, line_rollout, simulate
-from jaxcable.workspace import slice_barycentre, static_equilibrium
 
 ROOT = Path(__file__).resolve().parent.parent
 SWEEPS = ROOT / "sweeps"
@@ -78,7 +79,8 @@ def test_lcp_tensions_match_an_iterative_solver(paper):
 
 @pytest.fixture(scope="module")
 def paper_run():
-    robot, case, settings, _ = load_case(SWEEPS / "paper_case.toml")
+    _loaded = load_case(SWEEPS / "paper_case.toml")
+    robot, case, settings = _loaded.robot, _loaded.case, _loaded.settings
     traj, summary = sim(robot, case, settings)
     return robot, case, settings, traj, summary
 
@@ -259,7 +261,7 @@ def test_paper_case_meets_the_quality_bar(paper_run):
 
 @pytest.fixture(scope="module")
 def recovery():
-    from jaxcable.cli import recovery_results
+    from jaxcable.report.figures import recovery_results
 
     return recovery_results(SWEEPS)
 
@@ -286,13 +288,13 @@ def test_variants_reach_the_sp_and_stricter_cmin_connects_longer(recovery):
 
 @pytest.mark.slow
 def test_readme_recovery_comparison_matches(recovery):
-    from jaxcable.cli import _RBEGIN, _REND, replace_block
-    from jaxcable.comparison import recovery_markdown
+    from jaxcable.report.comparison import recovery_markdown
+    from jaxcable.report.figures import RECOVERY_BLOCK, replace_block
 
     runs, fig8 = recovery
     block = recovery_markdown(runs, fig8)
     readme = (ROOT / "README.md").read_text()
-    assert replace_block(readme, block, _RBEGIN, _REND) == readme, "run `jaxcable figures`"
+    assert replace_block(readme, block, RECOVERY_BLOCK) == readme, "run `jaxcable figures`"
     for name in ("fig8_motion_laws", "fig9_xy", "fig10_3d", "fig11_coordinates",
                  "fig12_tensions", "fig13_torques", "fig14_taumax", "fig15_cmin"):  # fmt: skip
         assert (ROOT / "figures" / f"{name}.png").stat().st_size > 20_000, name
@@ -363,7 +365,7 @@ def test_bad_case_files(tmp_path, change, fragment):
     for table, values in change.items():
         data[table] = {**data[table], **values}
     data["robot"]["file"] = str(SWEEPS / "robots" / "paper.toml")
-    from jaxcable.config import case_from_dict
+    from jaxcable.io import case_from_dict
 
     with pytest.raises(ConfigError) as info:
         case_from_dict(data, "bad_case.toml")
@@ -379,7 +381,8 @@ def test_barycentre_safe_pose_from_the_file(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text(text.replace('file = "robots/paper.toml"',
                                  f'file = "{SWEEPS / "robots" / "paper.toml"}"'))  # fmt: skip
-    _, case, _, info = load_case(path)
+    _loaded = load_case(path)
+    case, info = _loaded.case, _loaded.info
     np.testing.assert_allclose(np.asarray(case.sp)[:2], [0.80, 0.53], atol=0.01)
     assert "barycentre" in info["sp_source"]
 

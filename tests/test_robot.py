@@ -20,7 +20,7 @@ def test_paper_robot_table1(paper):
     assert float(paper.mass) == 3.0
     np.testing.assert_allclose(paper.rho, 0.04)
     np.testing.assert_allclose(paper.c_min, -2.0)
-    for name in jc.robot.PER_CABLE_FIELDS:
+    for name in jc.model.PER_CABLE_FIELDS:
         assert getattr(paper, name).shape == (4,)
 
 

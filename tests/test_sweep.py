@@ -18,10 +18,11 @@ import xarray as xr
 import zarr
 
 import jaxcable as jc
-from jaxcable import sweep as sw
+from jaxcable import maps as sw
 from jaxcable.cli import main
-from jaxcable.config import load_sweep, sweep_from_dict
-from jaxcable.store import StoreError, open_sweep, run_sweep
+from jaxcable.errors import StoreError
+from jaxcable.io import load_sweep, sweep_from_dict
+from jaxcable.io.store import open_sweep, run_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
 SWEEPS = ROOT / "sweeps"
@@ -47,7 +48,7 @@ def _check(ds, robot, r, d, v, broken, act, sel):
 
 
 def test_grid_towards_matches_accel_limits(paper):
-    spec, _ = _small_fig5(49, 17)  # 0.05 m x 0.1 m: the SP is a grid point
+    spec = _small_fig5(49, 17).spec  # 0.05 m x 0.1 m: the SP is a grid point
     ds = sw.compute(spec, chunk_items=100)  # 5 rows per chunk: many chunks, a partial last one
     assert ds.a_max.dims == ("actuator", "x", "y", "z")
     X, Y = np.meshgrid(ds.x.values, ds.y.values, indexing="ij")
@@ -63,7 +64,7 @@ def test_grid_towards_matches_accel_limits(paper):
 
 
 def test_lines_match_accel_limits(paper):
-    spec, _ = load_sweep(SWEEPS / "fig7.toml", ["lines.distance.step=0.5"])
+    spec = load_sweep(SWEEPS / "fig7.toml", ["lines.distance.step=0.5"]).spec
     ds = sw.compute(spec)
     e = np.stack([ds.dir_x.values, ds.dir_y.values, ds.dir_z.values], -1)
     s = ds.distance.values
@@ -84,7 +85,7 @@ def test_sphere_directions_with_speed_match(paper):
         "direction": {"sphere": 5},
         "motion": {"speed": 0.7},
     }
-    spec, _ = sweep_from_dict(data, "t.toml")
+    spec = sweep_from_dict(data, "t.toml").spec
     ds = sw.compute(spec, chunk_items=7)
     assert ds.a_max.dims == ("actuator", "x", "y", "z", "direction")
     dirs = sw.fibonacci_sphere(5)
@@ -97,7 +98,7 @@ def test_sphere_directions_with_speed_match(paper):
 
 
 def test_parameter_and_speed_dimensions_match(paper):
-    spec, _ = _small_fig5(7, 5, "params.rho=[0.03, 0.045]")
+    spec = _small_fig5(7, 5, "params.rho=[0.03, 0.045]").spec
     spec = dataclasses.replace(spec, params=spec.params + (sw.Axis("speed", [0.0, 0.64], "m/s"),))
     ds = sw.compute(spec, chunk_items=10)
     assert ds.a_max.dims[:3] == ("rho", "speed", "actuator")
@@ -117,7 +118,7 @@ def test_parameter_and_speed_dimensions_match(paper):
 
 @pytest.mark.parametrize("chunk_items", [1, 17, 64, 1000, 10**9])
 def test_plan_tiles_the_grid_once(chunk_items):
-    spec, _ = _small_fig5(9, 8, "params.rho=[0.03, 0.04, 0.05]")
+    spec = _small_fig5(9, 8, "params.rho=[0.03, 0.04, 0.05]").spec
     layout = sw.plan(spec, chunk_items)
     count = np.zeros(layout.shape, int)
     for k in range(layout.n_chunks):
@@ -128,14 +129,16 @@ def test_plan_tiles_the_grid_once(chunk_items):
 
 
 def test_compiles_once_per_variant(paper):
-    spec, _ = _small_fig5(31, 9, "params.c_min=[-2.0, -1.4, -1.1]")
-    sw._chunk_kernel.clear_cache()
+    spec = _small_fig5(31, 9, "params.c_min=[-2.0, -1.4, -1.1]").spec
+    from jaxcable.maps import engine
+
+    engine._chunk_kernel.clear_cache()
     sw.compute(spec, chunk_items=50)  # 3 values x 2 variants x 6 chunks (one partial)
-    assert sw._chunk_kernel._cache_size() == 2
+    assert engine._chunk_kernel._cache_size() == 2
 
 
 def test_store_is_labelled_and_matches_compute(tmp_path):
-    spec, _ = _small_fig5(13, 9)
+    spec = _small_fig5(13, 9).spec
     rep = run_sweep(spec, tmp_path / "m.zarr", chunk_items=40, progress=False)
     assert rep.computed == rep.n_chunks == 8 and rep.skipped == 0
     ds = open_sweep(tmp_path / "m.zarr")
@@ -151,12 +154,13 @@ def test_store_is_labelled_and_matches_compute(tmp_path):
 
 
 def test_store_refuses_another_sweep_and_non_stores(tmp_path):
-    spec, _ = _small_fig5(5, 4)
-    other, _ = _small_fig5(5, 4, "robot.rho=0.03")
+    spec = _small_fig5(5, 4).spec
+    other = _small_fig5(5, 4, "robot.rho=0.03").spec
     path = tmp_path / "m.zarr"
     run_sweep(spec, path, progress=False)
-    with pytest.raises(StoreError, match="holds a different sweep.*--overwrite"):
+    with pytest.raises(StoreError, match="holds a different sweep.*overwrite=True") as info:
         run_sweep(other, path, progress=False)
+    assert "--overwrite" in info.value.cli_message()
     assert run_sweep(spec, path, progress=False).computed == 0  # same sweep: nothing to do
     rep = run_sweep(other, path, progress=False, overwrite=True)
     assert rep.computed == rep.n_chunks
@@ -165,7 +169,7 @@ def test_store_refuses_another_sweep_and_non_stores(tmp_path):
     with pytest.raises(StoreError, match="not a readable Zarr store|not a jaxcable"):
         run_sweep(spec, tmp_path / "notes", progress=False)
     assert (tmp_path / "notes" / "a.txt").read_text() == "keep me"
-    with pytest.raises(StoreError, match="not a Zarr store"):
+    with pytest.raises(StoreError, match="not a jaxcable store"):
         open_sweep(tmp_path / "notes")
 
 
@@ -256,13 +260,13 @@ import os, sys
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
-from jaxcable import sweep as sw
-from jaxcable.config import load_sweep
+from jaxcable import maps as sw
+from jaxcable.io import load_sweep
 assert len(jax.devices()) == int(sys.argv[2]), jax.devices()
 out = {}
 for name, sets in [("fig5_fig6", ["grid.x.num=41", "grid.y.num=27"]),
                    ("fig7", ["lines.distance.step=0.25"])]:
-    spec, _ = load_sweep(f"sweeps/{name}.toml", sets)
+    spec = load_sweep(f"sweeps/{name}.toml", sets).spec
     ds = sw.compute(spec, chunk_items=333)
     for v in ("a_min", "a_max", "feasible"):
         out[f"{name}_{v}"] = ds[v].values
@@ -292,9 +296,9 @@ def test_two_devices_equal_one(tmp_path, devices):
 def test_float32_sweep(tmp_path):
     script = """
 import jax, numpy as np
-from jaxcable import sweep as sw
-from jaxcable.config import load_sweep
-spec, _ = load_sweep("sweeps/fig5_fig6.toml", ["grid.x.num=25", "grid.y.num=17"])
+from jaxcable import maps as sw
+from jaxcable.io import load_sweep
+spec = load_sweep("sweeps/fig5_fig6.toml", ["grid.x.num=25", "grid.y.num=17"]).spec
 ds = sw.compute(spec)
 assert ds.a_max.dtype == np.float32, ds.a_max.dtype
 print(float(ds.a_max.max()), float(ds.feasible.mean()))
@@ -304,7 +308,7 @@ print(float(ds.a_max.max()), float(ds.feasible.mean()))
                          text=True, timeout=300, env=env)  # fmt: skip
     assert res.returncode == 0, res.stderr
     amax, feas = map(float, res.stdout.split())
-    spec, _ = _small_fig5()
+    spec = _small_fig5().spec
     ds = sw.compute(spec)
     assert abs(amax - float(ds.a_max.max())) < 1e-3 * amax
     assert abs(feas - float(ds.feasible.mean())) < 0.02

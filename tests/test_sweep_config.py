@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxcable.config import ConfigError, apply_overrides, load_sweep, sweep_from_dict
+from jaxcable.errors import ConfigError
+from jaxcable.io import apply_overrides, load_sweep, sweep_from_dict
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
 # Sweep files; the failure cases (a [failure] table, jaxcable simulate) are tested elsewhere.
@@ -36,13 +37,14 @@ def test_shipped_sweeps_load():
         SHIPPED
     )
     for name in SHIPPED:
-        spec, chunk = load_sweep(SWEEPS / name)
+        sf = load_sweep(SWEEPS / name)
+        spec, chunk = sf.spec, sf.chunk_items
         assert spec.text.startswith("#") and chunk >= 1
         assert len(spec.shape) == len(spec.dims)
 
 
 def test_fig5_fig6_is_the_paper_setting():
-    spec, _ = load_sweep(SWEEPS / "fig5_fig6.toml")
+    spec = load_sweep(SWEEPS / "fig5_fig6.toml").spec
     assert spec.dims == ("actuator", "x", "y", "z") and spec.actuator == (False, True)
     assert spec.shape[1] >= 241 and spec.shape[2] >= 161 and spec.broken == 2
     np.testing.assert_array_equal(spec.target, [0.55, 0.6, 0.3])
@@ -51,7 +53,7 @@ def test_fig5_fig6_is_the_paper_setting():
 
 
 def test_fig7_lines():
-    spec, _ = load_sweep(SWEEPS / "fig7.toml")
+    spec = load_sweep(SWEEPS / "fig7.toml").spec
     assert spec.dims == ("actuator", "direction", "distance")
     s = spec.axes[0].values
     assert len(s) == 101 and s[0] == -2.5 and abs(s[-1] - 2.5) < 1e-12
@@ -62,7 +64,9 @@ def test_fig7_lines():
 
 
 def test_good_file_and_axes(tmp_path):
-    spec, chunk = load_sweep(_write(tmp_path, GOOD))
+    sf = load_sweep(_write(tmp_path, GOOD))
+    spec = sf.spec
+    assert sf.chunk_items == 1 << 20  # the default
     assert spec.shape == (2, 5, 2, 1)
     np.testing.assert_allclose(spec.axes[0].values, np.linspace(0, 2.4, 5))
     assert spec.speed == 0.0 and spec.method == "exact"
@@ -70,7 +74,8 @@ def test_good_file_and_axes(tmp_path):
 
 def test_set_overrides(tmp_path):
     path = _write(tmp_path, GOOD)
-    spec, _ = load_sweep(path, ["grid.x.num=7", "variant.actuator=true", "params.rho=[0.03,0.04]"])
+    sets = ["grid.x.num=7", "variant.actuator=true", "params.rho=[0.03,0.04]"]
+    spec = load_sweep(path, sets).spec
     assert spec.shape == (2, 1, 7, 2, 1) and spec.dims[0] == "rho"
     assert "# grid.x.num=7" in spec.text
     with pytest.raises(ConfigError, match="KEY=VALUE"):
@@ -146,18 +151,18 @@ def test_grid_and_lines_are_exclusive():
         sweep_from_dict(
             {"robot": {"broken": 3}, "lines": {**lines, "center": [-1, 0.6, 0.3]}}, "f.toml"
         )
-    spec, _ = sweep_from_dict({"robot": {"broken": 0}, "lines": lines}, "f.toml")
+    spec = sweep_from_dict({"robot": {"broken": 0}, "lines": lines}, "f.toml").spec
     assert spec.broken is None and spec.shape == (2, 1, 1)
 
 
 def test_step_axis_includes_stop():
-    spec, _ = sweep_from_dict(
+    spec = sweep_from_dict(
         {
             "robot": {"broken": 3},
             "grid": {"x": {"start": 0.0, "stop": 0.3, "step": 0.1}, "y": 0.5, "z": 0.3},
             "direction": {"sphere": 4},
         },
         "f.toml",
-    )
+    ).spec
     np.testing.assert_allclose(spec.axes[0].values, [0.0, 0.1, 0.2, 0.3])
     assert spec.dims == ("actuator", "x", "y", "z", "direction") and spec.shape[-1] == 4

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import jaxcable as jc
-from jaxcable.limits import _batched, limits_kernel
+from jaxcable.limits.api import _batched, limits_kernel
 
 SP = jnp.array([0.55, 0.6, 0.3])
 RNG = np.random.default_rng(21)

@@ -1,183 +1,26 @@
-r"""Acceleration limits along a direction (paper eqs. 17, 20-22): the public entry points.
+r"""Acceleration limits (paper eqs. 17, 20-22) and the residual workspace (section 3).
 
-:func:`limits_kernel` solves one sample; :func:`accel_limits` broadcasts and ``jax.vmap`` s it
-over any common leading batch shape. Methods (``method=``):
+* :mod:`~jaxcable.limits.problem`: the LP of one sample reduced to per-cable rows;
+* :mod:`~jaxcable.limits.exact`: the exact solvers (3, 4 and any number of live cables);
+* :mod:`~jaxcable.limits.iterative`: the paper's real-time iterative method (section 3.2.2);
+* :mod:`~jaxcable.limits.api`: :func:`limits_kernel` (one sample) and :func:`accel_limits`
+  (any batch, jitted);
+* :mod:`~jaxcable.limits.workspace`: static equilibrium, the residual workspace's slices and
+  the paper's safe pose (their barycentre).
 
-* ``"exact"`` (default): the LP optimum, by :func:`~jaxcable.limits.exact.limits_three`
-  (three live cables, closed form), :func:`~jaxcable.limits.exact.limits_four` (four live
-  cables, Fourier-Motzkin on the tension null space) or
-  :func:`~jaxcable.limits.exact.limits_zonotope` (any number, zonotope slabs).
-  ``"zonotope"`` forces the last one, useful as a cross-check.
-* ``"iterative"``: the paper's real-time method of section 3.2.2
-  (:mod:`jaxcable.limits.iterative`), always with actuator dynamics.
-
-``actuator=False`` drops the torque rows: the paper's "previous method".
+Second layer: imports :mod:`jaxcable.model` only.
 """
 
-from __future__ import annotations
+from jaxcable.limits.api import METHODS, Limits, LineProblem, accel_limits, limits_kernel
+from jaxcable.limits.workspace import slice_barycentre, slice_mask, static_equilibrium
 
-from functools import partial
-from typing import NamedTuple
-
-import jax
-import jax.numpy as jnp
-import numpy as np
-
-from jaxcable.limits.exact import limits_four, limits_three, limits_zonotope
-from jaxcable.limits.iterative import DEFAULT_ITERATIONS, DEFAULT_SHRINK, limits_iterative
-from jaxcable.limits.problem import LineProblem, build_problem
-from jaxcable.robot import CableRobot
-
-__all__ = ["Limits", "accel_limits", "limits_kernel", "METHODS", "LineProblem"]
-
-METHODS = ("exact", "zonotope", "iterative")
-
-
-class Limits(NamedTuple):
-    r"""Acceleration limits along ``d`` [m/s^2]: ``a_min <= a <= a_max`` where ``feasible``;
-    both NaN where no tensions satisfy the constraints."""
-
-    a_min: jax.Array
-    a_max: jax.Array
-    feasible: jax.Array
-
-
-def limits_kernel(
-    robot: CableRobot,
-    r: jax.Array,
-    d: jax.Array,
-    v: jax.Array,
-    broken: jax.Array | None = None,
-    *,
-    actuator: bool = True,
-    method: str = "exact",
-    iterations: int = DEFAULT_ITERATIONS,
-    shrink: float = DEFAULT_SHRINK,
-) -> Limits:
-    r"""Limits for one sample: ``r``, ``d``, ``v`` of shape ``(3,)``, ``broken`` a scalar
-    integer (0-based) or None (intact). No validation (see :func:`accel_limits`)."""
-    m = robot.n_cables
-    k = m if broken is None else m - 1
-    if k < 3:
-        raise ValueError(
-            f"broken: {m} cables with one broken leave {k} live; the limits need at least 3"
-        )
-    p = build_problem(robot, r, d, v, broken)
-    if method == "iterative":
-        return Limits(*limits_iterative(p, iterations, shrink))
-    if method == "exact" and k == 3:
-        return Limits(*limits_three(p, actuator))
-    if method == "exact" and k == 4:
-        return Limits(*limits_four(p, actuator))
-    if method in ("exact", "zonotope"):
-        return Limits(*limits_zonotope(p, actuator))
-    raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-
-
-@partial(jax.jit, static_argnames=("actuator", "method", "iterations", "shrink", "intact"))
-def _batched(robot, r, d, v, broken, *, actuator, method, iterations, shrink, intact):
-    kernel = partial(
-        limits_kernel, actuator=actuator, method=method, iterations=iterations, shrink=shrink
-    )
-    if intact:
-        return jax.vmap(lambda r_, d_, v_: kernel(robot, r_, d_, v_, None))(r, d, v)
-    # A scalar broken index is shared by the batch (not broadcast): one select per cable.
-    b_axis = 0 if broken.ndim else None
-    return jax.vmap(
-        lambda r_, d_, v_, b_: kernel(robot, r_, d_, v_, b_), in_axes=(0, 0, 0, b_axis)
-    )(r, d, v, broken)
-
-
-def accel_limits(
-    robot: CableRobot,
-    r,
-    d,
-    v=None,
-    *,
-    broken=None,
-    actuator: bool = True,
-    method: str = "exact",
-    iterations: int = DEFAULT_ITERATIONS,
-    shrink: float = DEFAULT_SHRINK,
-) -> Limits:
-    r"""Smallest and largest acceleration along ``d`` that the cables (and motors) can give.
-
-    Solves, exactly, the LP of eqs. 20-22 with the torque rows of eq. 17:
-
-    .. math::
-        a_{\max / \min} = \max / \min\, a \ \text{s.t.}\ S\tau + m g = m a d,\
-        \tau_{\min} \le \tau \le \tau_{\max},\ \tau_{broken} = 0,\
-        c_{\min} \le c_i \le c_{\max}\ (\text{live } i,\ \text{if } actuator)
-
-    with the torque ``c_i = (j_m/rho) l''_i + (b/rho) l'_i - rho tau_i`` (eq. 7) at
-    ``r'' = a d``, so the limits depend on the velocity ``v`` through ``l'`` and ``u'``.
-
-    Args:
-        robot: the robot (its leaves may be traced; it is not batched here: ``jax.vmap`` over
-            robots at the call site).
-        r: ``(..., 3)`` positions [m].
-        d: ``(..., 3)`` directions; normalised internally (zero length: infeasible, NaN).
-        v: ``(..., 3)`` velocities [m/s]; zero if None.
-        broken: None (intact robot), or the 0-based index of the broken cable (paper cable 3 is
-            index 2), a scalar or an integer array broadcasting with the batch. Concrete values
-            out of ``[0, m)`` raise ``ValueError``; traced ones give infeasible NaN results.
-        actuator: include the motor-torque rows (False: the paper's previous method).
-        method: ``"exact"``, ``"zonotope"`` (exact, forced general solver) or ``"iterative"``
-            (the paper's section 3.2.2; ``iterations`` and ``shrink`` tune it).
-
-    Returns:
-        :class:`Limits` with arrays of the broadcast batch shape. Positions on a live anchor,
-        poses whose live cables do not span R^3, and poses with no admissible tensions are
-        ``feasible=False`` with NaN limits.
-
-    Raises:
-        ValueError: wrong shapes, an unknown method, a concrete ``broken`` out of range, or
-            fewer than 3 live cables.
-    """
-    if method not in METHODS:
-        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-    r = jnp.asarray(r)
-    d = jnp.asarray(d)
-    dtype = jnp.result_type(r.dtype, d.dtype, robot.anchors.dtype, float)
-    r, d = r.astype(dtype), d.astype(dtype)
-    v = jnp.zeros_like(r) if v is None else jnp.asarray(v).astype(dtype)
-    for name, x in (("r", r), ("d", d), ("v", v)):
-        if x.ndim < 1 or x.shape[-1] != 3:
-            raise ValueError(f"{name}: expected shape (..., 3), got {tuple(x.shape)}")
-    shapes = [r.shape[:-1], d.shape[:-1], v.shape[:-1]]
-    m = robot.n_cables
-    intact = broken is None
-    if not intact:
-        broken = jnp.asarray(broken)
-        if not jnp.issubdtype(broken.dtype, jnp.integer):
-            raise ValueError(f"broken: expected an integer cable index, got dtype {broken.dtype}")
-        if m - 1 < 3:
-            raise ValueError(
-                f"broken: {m} cables with one broken leave {m - 1} live; the limits need 3"
-            )
-        if not isinstance(broken, jax.core.Tracer):
-            bad = (np.asarray(broken) < 0) | (np.asarray(broken) >= m)
-            if np.any(bad):
-                raise ValueError(
-                    f"broken: expected a 0-based cable index in [0, {m - 1}] "
-                    f"(paper cable 3 is index 2), got {np.asarray(broken).tolist()}"
-                )
-        shapes.append(broken.shape)
-    try:
-        batch = np.broadcast_shapes(*shapes)
-    except ValueError as err:
-        raise ValueError(
-            f"r, d, v and broken must broadcast to a common batch shape, got {shapes}"
-        ) from err
-    n = int(np.prod(batch))
-    flat = [jnp.broadcast_to(x, batch + (3,)).reshape(n, 3) for x in (r, d, v)]
-    if intact or broken.ndim == 0:
-        b = broken
-    else:
-        b = jnp.broadcast_to(broken, batch).reshape(n)
-    out = _batched(
-        robot, *flat, b,
-        actuator=bool(actuator), method=method, iterations=int(iterations),
-        shrink=float(shrink), intact=intact,
-    )  # fmt: skip
-    return Limits(*(x.reshape(batch) for x in out))
+__all__ = [
+    "Limits",
+    "LineProblem",
+    "METHODS",
+    "accel_limits",
+    "limits_kernel",
+    "slice_barycentre",
+    "slice_mask",
+    "static_equilibrium",
+]

@@ -40,8 +40,8 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 
-from jaxcable._small import chain, cross3, dot3, reduce_last, vcross, vdot
 from jaxcable.limits.problem import LineProblem, stacked
+from jaxcable.model.vectors import chain, cross3, dot3, reduce_last, vcross, vdot
 
 
 def _feas_rtol(dtype) -> float:
@@ -135,10 +135,12 @@ def interval_from_rows(
     """
     if scales is None:
         scales = tuple(
-            chain(jnp.maximum, [reduce_last(jnp.maximum, jnp.abs(x)) if x.ndim else jnp.abs(x)
-                                for x in rows])
+            chain(
+                jnp.maximum,
+                [reduce_last(jnp.maximum, jnp.abs(x)) if x.ndim else jnp.abs(x) for x in rows],
+            )
             for rows in (c0, c1)
-        )  # fmt: skip
+        )
     lower, upper, flat_ok = _bounds(list(c0), list(c1), scales)
     scale = 1.0 + jnp.where(jnp.isfinite(lower), jnp.abs(lower), 0.0)
     scale = scale + jnp.where(jnp.isfinite(upper), jnp.abs(upper), 0.0)
@@ -344,8 +346,10 @@ def limits_zonotope(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Arra
 
     # Upper support of the box along each normal: sum_l max(sigma lo_l, sigma hi_l).
     def support(c_hi, c_lo):
-        terms = [sig_p[None, :, l] * c_hi[:, l, None] - sig_m[None, :, l] * c_lo[:, l, None]
-                 for l in range(k)]  # fmt: skip
+        terms = [
+            sig_p[None, :, l] * c_hi[:, l, None] - sig_m[None, :, l] * c_lo[:, l, None]
+            for l in range(k)
+        ]
         return functools.reduce(jnp.add, terms)  # (G, 2P)
 
     c0 = [(support(hi0, lo0) - np0[None, :]).reshape(-1), (hi0 - lo0).reshape(-1)]

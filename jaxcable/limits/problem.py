@@ -31,8 +31,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxcable._small import Vec, chain, select_live, unstack3, vdot, vnorm
-from jaxcable.robot import CableRobot
+from jaxcable.model.robot import CableRobot
+from jaxcable.model.vectors import Vec, chain, select_live, unstack3, vdot, vnorm
 
 
 class LineProblem(NamedTuple):

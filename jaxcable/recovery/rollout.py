@@ -6,8 +6,8 @@ steps per control period (:mod:`jaxcable.plant`; torques held between control st
 are fixed and every branch is a ``jnp.where``, so ``jax.vmap`` over failure cases and
 ``jax.grad`` through robot parameters, the safe pose and the strategy's gains work.
 
-Phases (``phase`` in the time series): 0 nominal, 1 connecting path, 2 straight line, 3 holding
-at the SP.
+Phases (``phase`` in the time series, :class:`~jaxcable.recovery.types.Phase`): NOMINAL,
+CONNECTING (the connecting path), LINE (the straight line), HOLD (holding at the SP).
 
 * **Nominal** (before the failure is detected): the end effector follows the paper's blue line,
   ``r(t) = r_fail + v_fail (t - t_fail)`` at constant velocity, with PD feedback. Tension
@@ -40,138 +40,31 @@ velocity from the motor speeds by least squares on ``l' = -S^T v``.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from jaxcable.connecting import connect_iterative, connect_lp, moving_frame
-from jaxcable.kinematics import direct_kinematics, structure_matrix
-from jaxcable.limits import limits_kernel
-from jaxcable.planner import LineState, line_plan, line_plan_checked, line_step
-from jaxcable.plant import PlantState, plant_step, rest_state
-from jaxcable.robot import CableRobot
+from jaxcable.limits.api import limits_kernel
+from jaxcable.model.kinematics import direct_kinematics, structure_matrix
+from jaxcable.model.robot import CableRobot
+from jaxcable.recovery.connecting import connect_iterative, connect_lp, moving_frame
+from jaxcable.recovery.planner import LineState, line_plan, line_plan_checked, line_step
+from jaxcable.recovery.plant import PlantState, plant_step, rest_state
+from jaxcable.recovery.types import (
+    REACHED_POS,
+    REACHED_SPEED,
+    FailureCase,
+    Phase,
+    Settings,
+    Summary,
+    Trajectory,
+)
 
-__all__ = ["FailureCase", "Settings", "Trajectory", "Summary", "simulate", "PHASES"]
+__all__ = ["simulate", "line_rollout", "LineTrace"]
 
-PHASES = ("nominal", "connecting", "line", "hold")
-#: The quality bar of the recovery: at the SP within this distance [m] and speed [m/s].
-REACHED_POS, REACHED_SPEED = 5e-3, 1e-2
-
-
-def _static(default):
-    return dataclasses.field(default=default, metadata=dict(static=True))
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class FailureCase:
-    r"""A failure: cable ``broken`` (0-based, an integer leaf so it can be vmapped) fails at
-    ``t_fail`` [s] with the end effector at ``r_fail`` (3,) [m] moving at ``v_fail`` (3,) [m/s];
-    the safe pose is ``sp`` (3,) [m]."""
-
-    r_fail: jax.Array
-    v_fail: jax.Array
-    t_fail: jax.Array
-    sp: jax.Array
-    broken: jax.Array
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class Settings:
-    r"""Strategy and simulation settings. Floats are leaves (differentiable); the rest static.
-
-    Attributes:
-        connect_threshold: end of the connecting path, speed orthogonal to d [m/s].
-        detection_delay: failure detection delay [s].
-        max_connect_s: longest connecting path before the line starts anyway [s].
-        kp, kd: PD gains of the nominal and hold phases [1/s^2, 1/s].
-        kp_line, kd_line: gains of the line phase (along and across the line).
-        limits_resolution: positions along the line are rounded down to this step for the
-            acceleration limits [m] (0: exact position).
-        stab_omega: constraint stabilisation of the plant [rad/s].
-        connect: ``"lp"`` or ``"iterative"`` (static).
-        limits_method: ``"exact"`` or ``"iterative"`` for the line's limits (static).
-        rate: control rate [Hz]; substeps: plant steps per control step; duration: [s]
-            (static: they fix the number of steps).
-        max_replans: bound on new polynomials on the line (static).
-        angles: rotations tried by the iterative connecting path (static).
-    """
-
-    connect_threshold: jax.Array = 0.01
-    detection_delay: jax.Array = 0.0
-    max_connect_s: jax.Array = 0.5
-    kp: jax.Array = 400.0
-    kd: jax.Array = 40.0
-    kp_line: jax.Array = 400.0
-    kd_line: jax.Array = 40.0
-    limits_resolution: jax.Array = 0.0
-    stab_omega: jax.Array = 200.0
-    connect: str = _static("lp")
-    limits_method: str = _static("exact")
-    rate: float = _static(1000.0)
-    substeps: int = _static(4)
-    duration: float = _static(2.0)
-    max_replans: int = _static(3)
-    angles: int = _static(7)
-
-    @property
-    def steps(self) -> int:
-        return int(round(self.duration * self.rate))
-
-
-class Trajectory(NamedTuple):
-    r"""Time series at the control rate (leading axis: steps). ``t`` [s]; ``r``, ``v`` true
-    position and velocity (3,); ``r_est``; ``tau`` plant tensions (m,) [N] at the end of the
-    control period; ``c`` applied torques (m,) [N m]; ``a_cmd`` (3,); ``phase``; ``lo``, ``hi``
-    limits along the line (NaN outside the line phase); ``v_perp`` speed orthogonal to the
-    direction of the SP; ``taut`` (m,)."""
-
-    t: jax.Array
-    r: jax.Array
-    v: jax.Array
-    r_est: jax.Array
-    tau: jax.Array
-    c: jax.Array
-    a_cmd: jax.Array
-    phase: jax.Array
-    lo: jax.Array
-    hi: jax.Array
-    v_perp: jax.Array
-    taut: jax.Array
-
-
-class Summary(NamedTuple):
-    r"""Scalars of a rollout (times in s, NaN if the event did not happen).
-
-    ``reached_sp``: within 5 mm and 1 cm/s of the SP at the end. ``connecting_path_s``: from
-    the detection to the start of the line; ``recovery_time_s``: from the failure to the end of
-    the line (holding starts). Tensions: of the live cables after the failure, in the plant.
-    ``limits_violated``: a live plant tension left ``[tau_min - 0.5, tau_max + 0.5]`` N after
-    the failure, a commanded torque had to be saturated, the line crossed points with no
-    admissible acceleration, or the connecting-path constraints could not be met. The counts
-    say which (control steps); ``tension_clipped_steps`` counts commanded tensions clipped to
-    their bounds (feedback terms asking slightly more than the cables give), not a
-    violation."""
-
-    reached_sp: jax.Array
-    final_position_error_m: jax.Array
-    final_speed_m_s: jax.Array
-    connecting_path_s: jax.Array
-    recovery_time_s: jax.Array
-    min_live_tension_N: jax.Array
-    max_live_tension_N: jax.Array
-    max_abs_torque_Nm: jax.Array
-    limits_violated: jax.Array
-    tension_clipped_steps: jax.Array
-    torque_saturated_steps: jax.Array
-    plant_tension_violations: jax.Array
-    connect_failed_steps: jax.Array
-    line_infeasible_steps: jax.Array
-    scenario: jax.Array
-    replans: jax.Array
+#: The defaults of :class:`Settings` (the paper case's strategy and simulation).
+DEFAULT_SETTINGS = Settings()
 
 
 class _Carry(NamedTuple):
@@ -228,11 +121,13 @@ def _limits(robot, r, d, v, broken, method):
     return lim.a_min, lim.a_max
 
 
-def simulate(robot: CableRobot, case: FailureCase, settings: Settings = Settings()):
+@jax.jit
+def simulate(robot: CableRobot, case: FailureCase, settings: Settings = DEFAULT_SETTINGS):
     r"""Roll out the recovery of ``case`` (see the module docstring).
 
-    Returns ``(Trajectory, Summary)``. Pure and jittable (``settings``' static fields fix the
-    shapes): wrap it in ``jax.jit`` and ``jax.vmap`` over cases or robots as needed.
+    Returns ``(Trajectory, Summary)``. Jitted (``settings``' static fields fix the shapes and
+    are part of the compilation key); ``jax.vmap`` over cases or robots and ``jax.grad``
+    through any float go through it.
     """
     m = robot.n_cables
     dt = 1.0 / settings.rate
@@ -260,36 +155,46 @@ def simulate(robot: CableRobot, case: FailureCase, settings: Settings = Settings
         alive_c = jnp.where(detected, alive_after, ones)
         st = carry.plant
         lengths = l0 + robot.rho * st.theta
-        r_est = direct_kinematics(robot.anchors, lengths, alive_c, gravity=robot.gravity,
-                                  r0=carry.r_est, iterations=3)  # fmt: skip
+        r_est = direct_kinematics(
+            robot.anchors, lengths, alive_c, gravity=robot.gravity, r0=carry.r_est, iterations=3
+        )
         v_est = _velocity(robot, r_est, st.omega, alive_c)
 
-        phase = jnp.where((carry.phase == 0) & detected, 1, carry.phase)
+        phase = jnp.where((carry.phase == Phase.NOMINAL) & detected, Phase.CONNECTING, carry.phase)
         _, _, _, v_perp = moving_frame(r_est, v_est, sp)
         since = t - (case.t_fail + settings.detection_delay)
-        end_connect = (phase == 1) & ((v_perp < settings.connect_threshold)
-                                      | (since >= settings.max_connect_s))  # fmt: skip
+        end_connect = (phase == Phase.CONNECTING) & (
+            (v_perp < settings.connect_threshold) | (since >= settings.max_connect_s)
+        )
         # One planning search per step at most, for whichever plan may be due: the first line
         # when the connecting path ends (from the measured velocity), or the way back after a
         # stop past the SP (from rest; stops only happen at sv <= 0). lax.cond skips it
         # otherwise under jit; under vmap both branches run (correct, slower).
         sv = jnp.dot(v_est, carry.line.d)
-        need = end_connect | ((phase == 2) & (sv <= 0))
+        need = end_connect | ((phase == Phase.LINE) & (sv <= 0))
         v_plan = jnp.where(end_connect, v_est, 0.0 * v_est)
-        plan = jax.lax.cond(need, lambda: line_plan_checked(lim, r_est, v_plan, sp, t)[0],
-                            lambda: carry.line)  # fmt: skip
-        line = jax.tree_util.tree_map(lambda a, b: jnp.where(end_connect, a, b), plan,
-                                      carry.line)  # fmt: skip
-        phase = jnp.where(end_connect, 2, phase)
+        plan = jax.lax.cond(
+            need, lambda: line_plan_checked(lim, r_est, v_plan, sp, t)[0], lambda: carry.line
+        )
+        line = jax.tree_util.tree_map(lambda a, b: jnp.where(end_connect, a, b), plan, carry.line)
+        phase = jnp.where(end_connect, Phase.LINE, phase)
         t_line = jnp.where(end_connect, t, carry.t_line)
 
         # Line phase: limits at the measured speed, position rounded along the line.
         new_line, a_along, done, lo, hi = line_step(
-            line, r_est, v_est, t, sp, lim, resolution=settings.limits_resolution,
-            kp=settings.kp_line, kd=settings.kd_line, max_replans=settings.max_replans,
+            line,
+            r_est,
+            v_est,
+            t,
+            sp,
+            lim,
+            resolution=settings.limits_resolution,
+            kp=settings.kp_line,
+            kd=settings.kd_line,
+            max_replans=settings.max_replans,
             back_plan=plan,
-        )  # fmt: skip
-        in_line = phase == 2
+        )
+        in_line = phase == Phase.LINE
         line = jax.tree_util.tree_map(lambda a, b: jnp.where(in_line, a, b), new_line, line)
         to_hold = in_line & done
         t_hold = jnp.where(to_hold & jnp.isnan(carry.t_hold), t, carry.t_hold)
@@ -303,12 +208,15 @@ def simulate(robot: CableRobot, case: FailureCase, settings: Settings = Settings
         v_off = v_est - jnp.dot(v_est, line.d) * line.d
         a_line = a_along * line.d - settings.kp_line * off - settings.kd_line * v_off
         a_hold = settings.kp * (sp - r_est) - settings.kd * v_est
-        a = jnp.select([phase == 0, phase == 1, (phase == 2) & ~to_hold],
-                       [a_nom, a_conn, a_line], a_hold)  # fmt: skip
-        phase = jnp.where(to_hold, 3, phase)
+        a = jnp.select(
+            [phase == Phase.NOMINAL, phase == Phase.CONNECTING, in_line & ~to_hold],
+            [a_nom, a_conn, a_line],
+            a_hold,
+        )
+        phase = jnp.where(to_hold, Phase.HOLD, phase)
 
         tau_cmd, clipped = _distribute(robot, r_est, a, alive_c)
-        tau_cmd = jnp.where((phase == 1) & conn.ok, conn.tau, tau_cmd)
+        tau_cmd = jnp.where((phase == Phase.CONNECTING) & conn.ok, conn.tau, tau_cmd)
         # The acceleration the (clipped) tensions give: the torques of eq. 7 are computed for
         # it, so that the plant's tensions follow the commanded ones instead of fighting them.
         s_est = structure_matrix(robot.anchors, r_est)
@@ -325,30 +233,54 @@ def simulate(robot: CableRobot, case: FailureCase, settings: Settings = Settings
         tau_live = jnp.where(live_after[None, :], taus, jnp.nan)
         bad = (tau_live < robot.tau_min[None, :] - 0.5) | (tau_live > robot.tau_max[None, :] + 0.5)
         new = _Carry(
-            plant=st, r_est=r_est, phase=phase, line=line, t_line=t_line, t_hold=t_hold,
-            clipped=carry.clipped + clipped, saturated=carry.saturated + sat,
+            plant=st,
+            r_est=r_est,
+            phase=phase,
+            line=line,
+            t_line=t_line,
+            t_hold=t_hold,
+            clipped=carry.clipped + clipped,
+            saturated=carry.saturated + sat,
             violations=carry.violations + jnp.any(bad),
-            connect_failed=carry.connect_failed + ((phase == 1) & ~conn.ok),
+            connect_failed=carry.connect_failed + ((phase == Phase.CONNECTING) & ~conn.ok),
             infeasible=carry.infeasible + (in_line & ~to_hold & ~jnp.isfinite(lo)),
             min_tau=jnp.fmin(carry.min_tau, jnp.nanmin(jnp.where(failed, tau_live, jnp.inf))),
             max_tau=jnp.fmax(carry.max_tau, jnp.nanmax(jnp.where(failed, tau_live, -jnp.inf))),
             max_c=jnp.maximum(carry.max_c, jnp.max(jnp.abs(c))),
-        )  # fmt: skip
+        )
         out = Trajectory(
-            t=t + dt, r=st.r, v=st.v, r_est=r_est, tau=taus[-1], c=c, a_cmd=a, phase=phase,
-            lo=jnp.where(in_line, lo, nan), hi=jnp.where(in_line, hi, nan), v_perp=v_perp,
+            t=t + dt,
+            r=st.r,
+            v=st.v,
+            r_est=r_est,
+            tau=taus[-1],
+            c=c,
+            a_cmd=a,
+            phase=phase,
+            lo=jnp.where(in_line, lo, nan),
+            hi=jnp.where(in_line, hi, nan),
+            v_perp=v_perp,
             taut=tauts[-1],
-        )  # fmt: skip
+        )
         return new, out
 
     zero_i = jnp.zeros((), jnp.int32)
     carry0 = _Carry(
-        plant=plant0, r_est=r_start, phase=zero_i, line=line0, t_line=nan, t_hold=nan,
-        clipped=zero_i, saturated=zero_i, violations=zero_i, connect_failed=zero_i,
+        plant=plant0,
+        r_est=r_start,
+        phase=zero_i,
+        line=line0,
+        t_line=nan,
+        t_hold=nan,
+        clipped=zero_i,
+        saturated=zero_i,
+        violations=zero_i,
+        connect_failed=zero_i,
         infeasible=zero_i,
-        min_tau=jnp.asarray(jnp.inf, dtype), max_tau=jnp.asarray(-jnp.inf, dtype),
+        min_tau=jnp.asarray(jnp.inf, dtype),
+        max_tau=jnp.asarray(-jnp.inf, dtype),
         max_c=jnp.zeros((), dtype),
-    )  # fmt: skip
+    )
     last, traj = jax.lax.scan(control, carry0, jnp.arange(settings.steps))
     err = jnp.sqrt(jnp.sum((last.plant.r - sp) ** 2))
     speed = jnp.sqrt(jnp.sum(last.plant.v**2))
@@ -392,7 +324,8 @@ class LineTrace(NamedTuple):
     replans: jax.Array
 
 
-def line_rollout(robot, r0, v0, sp, broken, settings: Settings = Settings()) -> LineTrace:
+@jax.jit
+def line_rollout(robot, r0, v0, sp, broken, settings: Settings = DEFAULT_SETTINGS) -> LineTrace:
     r"""The straight-line planner alone with ideal tracking: the end effector moves exactly with
     the commanded acceleration along the line (no plant, no lateral error), at the control rate,
     for ``settings.duration``; after the line it holds with PD on the SP. This isolates the
@@ -411,9 +344,17 @@ def line_rollout(robot, r0, v0, sp, broken, settings: Settings = Settings()) -> 
         r, v, line, done = carry
         t = k * dt
         new, a_along, fin, lo, hi = line_step(
-            line, r, v, t, sp, lim, resolution=settings.limits_resolution,
-            kp=settings.kp_line, kd=settings.kd_line, max_replans=settings.max_replans,
-        )  # fmt: skip
+            line,
+            r,
+            v,
+            t,
+            sp,
+            lim,
+            resolution=settings.limits_resolution,
+            kp=settings.kp_line,
+            kd=settings.kd_line,
+            max_replans=settings.max_replans,
+        )
         new = jax.tree_util.tree_map(lambda a, b_: jnp.where(done, a, b_), line, new)
         acc_line = a_along * new.d
         acc_hold = settings.kp * (sp - r) - settings.kd * v
@@ -425,9 +366,15 @@ def line_rollout(robot, r0, v0, sp, broken, settings: Settings = Settings()) -> 
         # Limits along the first line's direction (a reversed line swaps lower and upper).
         lo_1 = jnp.where(proj > 0, lo * proj, hi * proj)
         hi_1 = jnp.where(proj > 0, hi * proj, lo * proj)
-        out = (t, jnp.dot(sp - r, d_first), jnp.dot(v, d_first), jnp.dot(acc, d_first),
-               jnp.where(done, jnp.nan, lo_1), jnp.where(done, jnp.nan, hi_1),
-               new.mode)  # fmt: skip
+        out = (
+            t,
+            jnp.dot(sp - r, d_first),
+            jnp.dot(v, d_first),
+            jnp.dot(acc, d_first),
+            jnp.where(done, jnp.nan, lo_1),
+            jnp.where(done, jnp.nan, hi_1),
+            new.mode,
+        )
         return (r_new, v_new, new, done), out
 
     (r, v, line, done), outs = jax.lax.scan(

@@ -74,7 +74,7 @@ def lines_summary(ds) -> dict:
     on-line limits and the off-line envelope (upper: a line's maximum above the envelope's
     minimum of maxima; lower: the envelope's maximum of minima above a line's minimum), with
     the signed distance where each occurs."""
-    from jaxcable.plots import line_envelope
+    from jaxcable.report.plots import line_envelope
 
     env_max, env_min = line_envelope(ds)
     out = {}
@@ -150,24 +150,55 @@ def comparison_markdown(maps: dict, margin: dict, lines: dict) -> str:
         return f"{f(s[key])} m/s^2 at s = {f(s[key + '_at_m'], 2)} m"
 
     rows = [
-        ("max of a_max on z = 0.3 m inside the frame (Fig. 5)", "35 / 28 m/s^2",
-         at(wo["max_a_max"], wo["argmax_xy"]), at(wi["max_a_max"], wi["argmax_xy"])),
-        ("distance of that maximum from the broken cable's anchor (xy)",
-         '"near the origin of cable 3"', f"{f(wo['argmax_to_broken_anchor_m'], 2)} m",
-         f"{f(wi['argmax_to_broken_anchor_m'], 2)} m"),
-        ("static stability zone (a_min < 0), share of the feasible plane (Fig. 6)",
-         "a zone around the SP", zone_of(wo), zone_of(wi)),
-        ("infeasible share of the plane", "-", f"{f(100 * wo['infeasible_share'], 3)} %",
-         f"{f(100 * wi['infeasible_share'], 3)} %"),
-        ("max of a_max on the nine Fig. 7 lines", "-", f"{f(lines_wo['max_a_max'])} m/s^2",
-         f"{f(lines_wi['max_a_max'])} m/s^2"),
-        ("largest gap, on-line maxima above the off-line envelope (Fig. 7)",
-         "about 8 m/s^2 (with torques)", gap(lines_wo, "gap_upper"), gap(lines_wi, "gap_upper")),
-        ("largest gap, off-line envelope above on-line minima (Fig. 7)", "-",
-         gap(lines_wo, "gap_lower"), gap(lines_wi, "gap_lower")),
-        ("distances where the off-line envelope is empty (max of minima > min of maxima)", "-",
-         _where(lines_wo["envelope_empty_m"]), _where(lines_wi["envelope_empty_m"])),
-    ]  # fmt: skip
+        (
+            "max of a_max on z = 0.3 m inside the frame (Fig. 5)",
+            "35 / 28 m/s^2",
+            at(wo["max_a_max"], wo["argmax_xy"]),
+            at(wi["max_a_max"], wi["argmax_xy"]),
+        ),
+        (
+            "distance of that maximum from the broken cable's anchor (xy)",
+            '"near the origin of cable 3"',
+            f"{f(wo['argmax_to_broken_anchor_m'], 2)} m",
+            f"{f(wi['argmax_to_broken_anchor_m'], 2)} m",
+        ),
+        (
+            "static stability zone (a_min < 0), share of the feasible plane (Fig. 6)",
+            "a zone around the SP",
+            zone_of(wo),
+            zone_of(wi),
+        ),
+        (
+            "infeasible share of the plane",
+            "-",
+            f"{f(100 * wo['infeasible_share'], 3)} %",
+            f"{f(100 * wi['infeasible_share'], 3)} %",
+        ),
+        (
+            "max of a_max on the nine Fig. 7 lines",
+            "-",
+            f"{f(lines_wo['max_a_max'])} m/s^2",
+            f"{f(lines_wi['max_a_max'])} m/s^2",
+        ),
+        (
+            "largest gap, on-line maxima above the off-line envelope (Fig. 7)",
+            "about 8 m/s^2 (with torques)",
+            gap(lines_wo, "gap_upper"),
+            gap(lines_wi, "gap_upper"),
+        ),
+        (
+            "largest gap, off-line envelope above on-line minima (Fig. 7)",
+            "-",
+            gap(lines_wo, "gap_lower"),
+            gap(lines_wi, "gap_lower"),
+        ),
+        (
+            "distances where the off-line envelope is empty (max of minima > min of maxima)",
+            "-",
+            _where(lines_wo["envelope_empty_m"]),
+            _where(lines_wi["envelope_empty_m"]),
+        ),
+    ]
     head = (
         "| quantity | paper | jaxcable, without actuator dynamics | "
         "jaxcable, with actuator dynamics |\n|---|---|---|---|\n"

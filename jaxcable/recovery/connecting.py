@@ -31,9 +31,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxcable._small import solve3
-from jaxcable.limits import limits_kernel
-from jaxcable.robot import CableRobot
+from jaxcable.errors import InputError
+from jaxcable.limits.api import limits_kernel
+from jaxcable.model.robot import CableRobot
+from jaxcable.model.vectors import solve3
 
 __all__ = ["Connect", "moving_frame", "connect_lp", "connect_iterative", "live_indices"]
 
@@ -80,16 +81,19 @@ def live_indices(m: int, broken) -> jax.Array:
 def _live_data(robot: CableRobot, r, v, broken):
     m = robot.n_cables
     if m - 1 != 3:
-        raise ValueError(
-            f"connect_lp: the exact connecting-path LP handles 3 live cables (a 4-cable robot "
-            f"with one broken); this robot has {m} cables. Use the iterative strategy."
+        raise InputError(
+            f"anchors: the connecting path handles 3 live cables (a 4-cable robot with one "
+            f"broken); this robot has {m} cables",
+            field="anchors",
         )
     idx = live_indices(m, broken)
     vec = robot.anchors[idx] - r[None, :]
     length = jnp.sqrt(jnp.sum(vec * vec, axis=1))
     u = vec / length[:, None]  # (3 live, 3): rows u_l (eq. 1)
-    par = {f: getattr(robot, f)[idx] for f in ("tau_min", "tau_max", "rho", "jm", "b", "c_min",
-                                                "c_max")}  # fmt: skip
+    par = {
+        f: getattr(robot, f)[idx]
+        for f in ("tau_min", "tau_max", "rho", "jm", "b", "c_min", "c_max")
+    }
     k = par["jm"] / par["rho"]
     uv = u @ v
     udot_v = -(jnp.sum(v * v) - uv * uv) / length  # u'.v (eq. 13)
@@ -151,7 +155,9 @@ def connect_iterative(
 
     ``angles`` (static): the rotations tried, ``pi/2 (1 - j/(angles-1))`` for ``j = 0..``."""
     if angles < 2:
-        raise ValueError(f"angles: expected at least 2 rotations to try, got {angles}")
+        raise InputError(
+            f"angles: expected at least 2 rotations to try, got {angles}", field="angles"
+        )
     d, y, _, _ = moving_frame(r, v, sp)
     idx, u, par, k, kappa = _live_data(robot, r, v, broken)
     phi = (jnp.pi / 2) * (1.0 - jnp.arange(angles, dtype=r.dtype) / (angles - 1))

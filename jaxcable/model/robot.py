@@ -19,7 +19,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["CableRobot", "make_robot", "paper_robot", "validate_robot", "PER_CABLE_FIELDS"]
+from jaxcable.errors import InputError, UnknownFieldError
+
+__all__ = [
+    "CableRobot",
+    "make_robot",
+    "paper_robot",
+    "validate_robot",
+    "frame_bounds",
+    "check_in_frame",
+    "PER_CABLE_FIELDS",
+]
 
 #: Fields that hold one value per cable (shape ``(m,)``).
 PER_CABLE_FIELDS = ("tau_min", "tau_max", "rho", "jm", "b", "c_min", "c_max")
@@ -81,13 +91,35 @@ class CableRobot:
 
     def replace(self, **changes: Any) -> CableRobot:
         """A copy with some fields changed (values are coerced and broadcast as in
-        :func:`make_robot`, and validated when concrete)."""
+        :func:`make_robot`, and validated when concrete; a failed check names a changed field).
+
+        With new ``anchors`` of another cable count, per-cable fields that are not changed and
+        hold one value for every cable are broadcast to the new count; differing per-cable
+        values must be given again."""
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         unknown = set(changes) - set(fields)
         if unknown:
-            raise TypeError(f"unknown robot field(s) {sorted(unknown)}; known: {sorted(fields)}")
+            raise UnknownFieldError(
+                f"unknown robot field(s) {sorted(unknown)}; known: {sorted(fields)}",
+                field=sorted(unknown)[0],
+            )
+        if "anchors" in changes:
+            m_new = np.shape(changes["anchors"])[0] if np.ndim(changes["anchors"]) == 2 else None
+            if m_new is not None and m_new != self.n_cables:
+                for name in PER_CABLE_FIELDS:
+                    if name in changes:
+                        continue
+                    value = _concrete(fields[name])
+                    if value is not None and np.all(value == value.reshape(-1)[0]):
+                        fields[name] = value.reshape(-1)[0]
+                    else:
+                        raise InputError(
+                            f"anchors: {m_new} anchors, but {name} has one value per cable for "
+                            f"{self.n_cables} cables; give {name} for the new cables too",
+                            field="anchors",
+                        )
         fields.update(changes)
-        return make_robot(**fields)
+        return make_robot(**fields, _changed=tuple(changes))
 
 
 def _as_float(x: Any) -> jax.Array:
@@ -117,6 +149,7 @@ def make_robot(
     b: Any,
     c_min: Any,
     c_max: Any,
+    _changed: tuple[str, ...] = (),
 ) -> CableRobot:
     r"""Build a :class:`CableRobot`, broadcasting per-cable scalars to shape ``(m,)``.
 
@@ -124,44 +157,59 @@ def make_robot(
     are validated (:func:`validate_robot`); traced values are not (they cannot be inspected).
 
     Raises:
-        ValueError: a field has the wrong shape or an invalid value; the message names it.
+        InputError: (a ``ValueError``) a field has the wrong shape or an invalid value; the
+            message names it.
     """
     anchors = _as_float(anchors)
     if anchors.ndim != 2 or anchors.shape[1] != 3:
-        raise ValueError(f"anchors: expected shape (m, 3), got {tuple(anchors.shape)}")
+        raise InputError(
+            f"anchors: expected shape (m, 3), got {tuple(anchors.shape)}", field="anchors"
+        )
     m = anchors.shape[0]
     if m < 3:
-        raise ValueError(f"anchors: a cable robot needs at least 3 cables, got {m}")
+        raise InputError(
+            f"anchors: a cable robot needs at least 3 cables, got {m}", field="anchors"
+        )
     dtype = anchors.dtype
     mass = _as_float(mass).astype(dtype)
     if mass.shape != ():
-        raise ValueError(f"mass: expected a scalar, got shape {tuple(mass.shape)}")
+        raise InputError(f"mass: expected a scalar, got shape {tuple(mass.shape)}", field="mass")
     gravity = _as_float(gravity).astype(dtype)
     if gravity.shape != (3,):
-        raise ValueError(f"gravity: expected shape (3,), got {tuple(gravity.shape)}")
+        raise InputError(
+            f"gravity: expected shape (3,), got {tuple(gravity.shape)}", field="gravity"
+        )
     per_cable = {}
     for name, value in dict(
         tau_min=tau_min, tau_max=tau_max, rho=rho, jm=jm, b=b, c_min=c_min, c_max=c_max
     ).items():
         arr = _as_float(value).astype(dtype)
         if arr.shape not in ((), (m,)):
-            raise ValueError(
+            raise InputError(
                 f"{name}: expected a scalar or one value per cable (shape ({m},)), "
-                f"got shape {tuple(arr.shape)}"
+                f"got shape {tuple(arr.shape)}",
+                field=name,
             )
         per_cable[name] = jnp.broadcast_to(arr, (m,))
     robot = CableRobot(anchors=anchors, mass=mass, gravity=gravity, **per_cable)
-    validate_robot(robot)
+    validate_robot(robot, changed=_changed)
     return robot
 
 
-def validate_robot(robot: CableRobot) -> None:
-    r"""Check the values of a robot whose leaves are concrete; raise ``ValueError`` naming the
-    field and what is expected. Traced leaves are skipped."""
+def validate_robot(robot: CableRobot, *, changed: tuple[str, ...] = ()) -> None:
+    r"""Check the values of a robot whose leaves are concrete; raise :class:`InputError` naming
+    the field and what is expected. Traced leaves are skipped.
+
+    Checks: finite values; positive mass and drum radius; non-negative inertia and friction;
+    ``0 <= tau_min <= tau_max``; ``c_min < c_max``; anchors that are distinct and not all on
+    one line (coplanar anchors, the suspended robot, are valid). A pairwise check that fails
+    names the field in ``changed`` (the one the caller just set) where there is one."""
 
     def check(name: str, ok: Any, expected: str, value: Any) -> None:
         if ok is not None and not bool(np.all(ok)):
-            raise ValueError(f"{name}: expected {expected}, got {np.asarray(value).tolist()}")
+            raise InputError(
+                f"{name}: expected {expected}, got {np.asarray(value).tolist()}", field=name
+            )
 
     vals = {f.name: _concrete(getattr(robot, f.name)) for f in dataclasses.fields(robot)}
     for name, v in vals.items():
@@ -172,13 +220,25 @@ def validate_robot(robot: CableRobot) -> None:
     for name in ("jm", "b"):
         v = vals[name]
         check(name, None if v is None else v >= 0, "non-negative values", v)
+    g = vals["gravity"]
+    check("gravity", None if g is None else np.linalg.norm(g) > 0, "a non-zero vector", g)
     lo, hi = vals["tau_min"], vals["tau_max"]
-    if lo is not None and hi is not None:
+    if lo is not None:
         check("tau_min", lo >= 0, "non-negative tensions [N]", lo)
-        check("tau_min", lo <= hi, f"tau_min <= tau_max (tau_max = {hi.tolist()})", lo)
-    lo, hi = vals["c_min"], vals["c_max"]
-    if lo is not None and hi is not None:
-        check("c_min", lo < hi, f"c_min < c_max (c_max = {hi.tolist()})", lo)
+    for low, high, strict, unit in (
+        ("tau_min", "tau_max", False, "N"),
+        ("c_min", "c_max", True, "N m"),
+    ):
+        lo, hi = vals[low], vals[high]
+        if lo is None or hi is None:
+            continue
+        ok = lo < hi if strict else lo <= hi
+        if high in changed and low not in changed:
+            rel = ">" if strict else ">="
+            check(high, ok, f"{high} {rel} {low} ({low} = {lo.tolist()} {unit})", hi)
+        else:
+            rel = "<" if strict else "<="
+            check(low, ok, f"{low} {rel} {high} ({high} = {hi.tolist()} {unit})", lo)
     a = vals["anchors"]
     if a is not None:
         dist = np.linalg.norm(a[:, None, :] - a[None, :, :], axis=-1)
@@ -186,9 +246,18 @@ def validate_robot(robot: CableRobot) -> None:
         close = dist[i, j] < 1e-9
         if np.any(close):
             k = int(np.argmax(close))
-            raise ValueError(
+            raise InputError(
                 f"anchors: anchors {i[k]} and {j[k]} (cables {i[k] + 1} and {j[k] + 1}) "
-                f"coincide at {a[i[k]].tolist()}; every cable needs its own anchor"
+                f"coincide at {a[i[k]].tolist()}; every cable needs its own anchor",
+                field="anchors",
+            )
+        # All anchors on one line: the cables cannot span a plane, let alone R^3.
+        spread = np.linalg.svd(a - a.mean(axis=0), compute_uv=False)
+        if spread[1] <= 1e-9 * max(spread[0], 1e-300):
+            raise InputError(
+                f"anchors: all {a.shape[0]} anchors lie on one line ({a.tolist()}); the cables "
+                "cannot hold the end effector: place them on a plane (suspended) or in space",
+                field="anchors",
             )
 
 
@@ -202,7 +271,35 @@ def paper_robot(**overrides: Any) -> CableRobot:
     """
     unknown = set(overrides) - set(PAPER_DEFAULTS)
     if unknown:
-        raise TypeError(
-            f"paper_robot: unknown override(s) {sorted(unknown)}; known: {sorted(PAPER_DEFAULTS)}"
+        raise UnknownFieldError(
+            f"paper_robot: unknown override(s) {sorted(unknown)}; known: {sorted(PAPER_DEFAULTS)}",
+            field=sorted(unknown)[0],
         )
     return make_robot(**{**PAPER_DEFAULTS, **overrides})
+
+
+def frame_bounds(robot: CableRobot) -> tuple[np.ndarray, np.ndarray]:
+    r"""The frame: the anchors' bounding box ``(lo, hi)`` (``(3,)`` each) [m]. A point is
+    inside the frame when ``lo <= x, y <= hi`` and ``z < hi_z`` (below the highest anchor)."""
+    a = np.asarray(robot.anchors, float)
+    return a.min(axis=0), a.max(axis=0)
+
+
+def check_in_frame(robot: CableRobot, p: Any, field: str, what: str) -> None:
+    r"""Raise :class:`InputError` (naming ``field``) unless ``p`` ``(3,)`` is finite and inside
+    the frame (:func:`frame_bounds`); ``what`` names the point in the fix ("the safe pose")."""
+    p = np.asarray(p, float)
+    if p.shape != (3,):
+        raise InputError(
+            f"{field}: expected a point [x, y, z] in m, got shape {p.shape}", field=field
+        )
+    if not np.all(np.isfinite(p)):
+        raise InputError(f"{field}: expected finite coordinates, got {p.tolist()}", field=field)
+    lo, hi = frame_bounds(robot)
+    if not (lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1] and p[2] < hi[2]):
+        raise InputError(
+            f"{field}: the point {p.tolist()} is outside the frame (x in [{lo[0]:g}, {hi[0]:g}], "
+            f"y in [{lo[1]:g}, {hi[1]:g}], z < {hi[2]:g} m)",
+            fix=f"move {what} inside it",
+            field=field,
+        )

@@ -39,6 +39,8 @@ machine keeps ``lo`` and the rollout reports the SP not reached, never an except
 from __future__ import annotations
 
 import dataclasses
+import enum
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -50,6 +52,11 @@ __all__ = [
     "LineState",
     "line_plan",
     "line_step",
+    "line_advance",
+    "line_replan",
+    "LineStep",
+    "Mode",
+    "Scenario",
     "FOLLOW",
     "BRAKE",
     "OVERSHOOT",
@@ -57,7 +64,28 @@ __all__ = [
     "line_plan_checked",
 ]
 
-FOLLOW, BRAKE, OVERSHOOT, FINAL = 0, 1, 2, 3
+
+class Mode(enum.IntEnum):
+    """The planner's state-machine mode (usable in ``jnp.where``)."""
+
+    FOLLOW = 0  # follow the current quintic (scenario 1 while it stays within the limits)
+    BRAKE = 1  # brake at the lower limit until the point P (scenario 2)
+    OVERSHOOT = 2  # passed the SP: brake until stopped, then a new line back (scenario 3)
+    FINAL = 3  # the last quintic from P to the SP
+
+
+class Scenario(enum.IntEnum):
+    """The worst of the three scenarios of Fig. 4 met on the line."""
+
+    FEASIBLE = 1  # the planned quintic respects the limits to the SP
+    BRAKE_TO_P = 2  # brake at the limit to P, then the last law to the SP
+    OVERSHOOT_AND_RETURN = 3  # the SP is passed while braking: stop and come back
+    # Not one of Fig. 4's: braking stopped before the SP (the point P was never met), then a
+    # new line forward. Ranked above 3 as the worst outcome (the strategy lost its plan).
+    STOPPED_SHORT = 4
+
+
+FOLLOW, BRAKE, OVERSHOOT, FINAL = Mode.FOLLOW, Mode.BRAKE, Mode.OVERSHOOT, Mode.FINAL
 #: A final polynomial that ends further than this past the SP [m] counts as an overshoot.
 OVERSHOOT_TOL = 5e-3
 #: The point P: a constant deceleration of sv^2 / (2 D) would stop at the SP; the paper's new
@@ -122,7 +150,7 @@ class LineState:
     scenario: jax.Array
 
 
-def line_plan(r, v, sp, t, a0, *, replans=0, scenario=1) -> LineState:
+def line_plan(r, v, sp, t, a0, *, replans=0, scenario=Scenario.FEASIBLE) -> LineState:
     r"""A new line from ``r`` to ``sp`` and its polynomial from the speed ``v . d`` with the
     initial acceleration ``a0`` (the limit at half distance; the caller evaluates it)."""
     vec = sp - r
@@ -134,13 +162,20 @@ def line_plan(r, v, sp, t, a0, *, replans=0, scenario=1) -> LineState:
     zero = jnp.zeros((), r.dtype)
     coeffs = quintic(zero, v0, a0, length, T)
     return LineState(
-        origin=r, d=d, length=length, coeffs=coeffs, t0=jnp.asarray(t, r.dtype), T=T,
-        mode=jnp.asarray(FOLLOW), replans=jnp.asarray(replans), scenario=jnp.asarray(scenario),
-    )  # fmt: skip
+        origin=r,
+        d=d,
+        length=length,
+        coeffs=coeffs,
+        t0=jnp.asarray(t, r.dtype),
+        T=T,
+        mode=jnp.asarray(FOLLOW),
+        replans=jnp.asarray(replans),
+        scenario=jnp.asarray(scenario),
+    )
 
 
 def line_plan_checked(
-    limits_fn, r, v, sp, t, *, candidates=10, samples=16, replans=0, scenario=1
+    limits_fn, r, v, sp, t, *, candidates=10, samples=16, replans=0, scenario=Scenario.FEASIBLE
 ) -> tuple[LineState, jax.Array]:
     r""":func:`line_plan` with the limits test and the search of the module docstring.
     ``limits_fn(r, d, v) -> (lo, hi)`` gives the limits along ``d`` (NaN where infeasible).
@@ -191,28 +226,39 @@ def line_plan_checked(
     # No admissible law: start braking at the limit (mode BRAKE, the paper's "set equal to the
     # minimum limit"), then P or the overshoot, rather than the paper's first law.
     state = dataclasses.replace(
-        base, coeffs=jnp.where(found, cs[i, j], base.coeffs), T=jnp.where(found, Ts[j], base.T),
+        base,
+        coeffs=jnp.where(found, cs[i, j], base.coeffs),
+        T=jnp.where(found, Ts[j], base.T),
         mode=jnp.where(found, FOLLOW, BRAKE),
-        scenario=jnp.where(found, base.scenario, jnp.maximum(base.scenario, 2)),
-    )  # fmt: skip
+        scenario=jnp.where(found, base.scenario, jnp.maximum(base.scenario, Scenario.BRAKE_TO_P)),
+    )
     return state, found
 
 
-def line_step(
-    state: LineState,
-    r,
-    v,
-    t,
-    sp,
-    limits_fn,
-    *,
-    resolution,
-    kp,
-    kd,
-    max_replans,
-    back_plan: LineState | None = None,
-):
-    r"""One control step along the line.
+class LineStep(NamedTuple):
+    r"""The outcome of one control step along the line (:func:`line_advance`).
+
+    ``state``: the planner state after the step; ``a_along``: the commanded acceleration along
+    ``state.d``; ``done``: the line is finished (the law's time is over); ``lo``, ``hi``: the
+    limits used (NaN where infeasible); ``replan``: the end effector stopped off the SP and a
+    new line from rest is due (:func:`line_replan` applies it); ``exhausted``: it stopped, but
+    the budget of new laws is spent (the caller stops the strategy there); ``clipped``: the
+    law's command was clipped to the limits."""
+
+    state: LineState
+    a_along: jax.Array
+    done: jax.Array
+    lo: jax.Array
+    hi: jax.Array
+    replan: jax.Array
+    exhausted: jax.Array
+    clipped: jax.Array
+
+
+def line_advance(state: LineState, r, v, t, sp, limits_fn, *, resolution, kp, kd, max_replans):
+    r"""One control step along the line, without planning: a new line from rest, when one is
+    due, is left to the caller (``replan`` in the result; :func:`line_replan`), so that a batch
+    plans only for the samples that need it.
 
     Args:
         state: the planner state.
@@ -223,15 +269,10 @@ def line_step(
         resolution: positions are rounded down along the line to this step [m] for the limits
             (0: exact).
         kp, kd: feedback gains on the polynomial's position and speed [1/s^2, 1/s].
-        max_replans: static bound on new polynomials.
-        back_plan: the plan from rest at ``r`` (:func:`line_plan_checked` with ``v = 0``) to
-            use if scenario 3 stops here; None computes it when needed. A caller that also
-            plans other lines can compute one plan per step and pass it (under ``jax.vmap``
-            every ``lax.cond`` runs both branches, so this halves the planning cost).
+        max_replans: bound on new polynomials (the point P's and the ways back).
 
     Returns:
-        ``(new_state, a_along, done, lo, hi)``: the commanded acceleration along ``state.d``,
-        whether the line is finished (the polynomial's time is over), and the limits used.
+        :class:`LineStep`.
     """
     s = jnp.dot(r - state.origin, state.d)
     s_q = jnp.where(
@@ -266,44 +307,109 @@ def line_step(
     passed = ((braking & ~at_p) & (remaining <= 0)) | (
         final & (remaining < -OVERSHOOT_TOL) & (sv > 0)
     )
-    # OVERSHOOT: brake until stopped, then a new line back to the SP (also when braking
-    # stopped short of the SP).
+    # OVERSHOOT: brake until stopped, then a new line back to the SP (scenario 3). Braking that
+    # stops short of the SP (P never met) also gets a new line, forward: not one of Fig. 4's
+    # scenarios (STOPPED_SHORT).
     stopped = (over | passed | (braking & ~at_p)) & (sv <= 0)
+    short = stopped & ~over & ~passed
     can_replan = state.replans < max_replans
-
-    def plan_back():
-        plan = back_plan
-        if plan is None:
-            plan = line_plan_checked(limits_fn, r, v * 0, sp, t)[0]
-        return dataclasses.replace(plan, replans=state.replans + 1,
-                                   scenario=jnp.maximum(state.scenario, 3))  # fmt: skip
 
     mode = jnp.where(start_brake, BRAKE, state.mode)
     mode = jnp.where(at_p, FINAL, mode)
     mode = jnp.where(passed, OVERSHOOT, mode)
-    scenario = jnp.where(start_brake | braking, jnp.maximum(state.scenario, 2), state.scenario)
-    scenario = jnp.where(passed | over, jnp.maximum(scenario, 3), scenario)
-    coeffs = jnp.where(at_p, new_p, state.coeffs)
+    scenario = jnp.where(
+        start_brake | braking, jnp.maximum(state.scenario, Scenario.BRAKE_TO_P), state.scenario
+    )
+    scenario = jnp.where(
+        passed | over, jnp.maximum(scenario, Scenario.OVERSHOOT_AND_RETURN), scenario
+    )
+    scenario = jnp.where(short, jnp.maximum(scenario, Scenario.STOPPED_SHORT), scenario)
     new_state = dataclasses.replace(
         state,
-        coeffs=coeffs,
+        coeffs=jnp.where(at_p, new_p, state.coeffs),
         t0=jnp.where(at_p, t, state.t0),
         T=jnp.where(at_p, jnp.maximum(t_stop, 1e-3), state.T),
         mode=mode,
         scenario=scenario,
         replans=state.replans + at_p.astype(state.replans.dtype),
     )
-    replan_back = stopped & can_replan
-    new_state = jax.lax.cond(replan_back, plan_back, lambda: new_state)
+    above = feasible & (a_des > hi_)
     a_follow = jnp.where(feasible, jnp.minimum(a_des, hi_), a_des)
     a_along = jnp.where(follow & ~too_low, a_follow, lo_)
-    a_along = jnp.where(final, jnp.clip(a_des, lo_, jnp.maximum(hi_, lo_)), a_along)
+    a_final = jnp.clip(a_des, lo_, jnp.maximum(hi_, lo_))
+    a_along = jnp.where(final, a_final, a_along)
+    clipped = (follow & ~too_low & above) | (final & feasible & (a_final != a_des))
     # No admissible acceleration here (an infeasible point): nothing can respect the limits;
     # the law's command is used and the caller counts the step (``lo`` is NaN).
     a_along = jnp.where(~feasible & (follow | final), a_des, a_along)
     a_along = jnp.where(at_p, quintic_eval(new_p, 0.0)[2], a_along)
-    # A new law from rest: its own initial acceleration (within the limits by construction).
-    a_along = jnp.where(replan_back, 2.0 * new_state.coeffs[2], a_along)
     settled = (new_state.mode == FOLLOW) | (new_state.mode == FINAL)
     done = settled & (t - new_state.t0 >= new_state.T)
-    return new_state, a_along, done, lo, hi
+    return LineStep(
+        state=new_state,
+        a_along=a_along,
+        done=done,
+        lo=lo,
+        hi=hi,
+        replan=stopped & can_replan,
+        exhausted=stopped & ~can_replan,
+        clipped=clipped & ~at_p,
+    )
+
+
+def line_replan(step: LineStep, plan: LineState, t) -> LineStep:
+    r"""Apply a new line from rest (``plan``: :func:`line_plan_checked` at the stop, ``v = 0``)
+    to a step whose ``replan`` is set: its own initial acceleration (within the limits by
+    construction) is the command, and the law counts as a replan."""
+    # The scenario of the stop (3, or STOPPED_SHORT) was recorded by line_advance.
+    state = dataclasses.replace(
+        plan,
+        replans=step.state.replans + 1,
+        scenario=jnp.maximum(plan.scenario, step.state.scenario),
+    )
+    settled = (state.mode == FOLLOW) | (state.mode == FINAL)
+    return step._replace(
+        state=state,
+        a_along=2.0 * state.coeffs[2],
+        done=settled & (t - state.t0 >= state.T),
+        replan=jnp.zeros_like(step.replan),
+        clipped=jnp.zeros_like(step.clipped),
+    )
+
+
+def line_step(
+    state: LineState,
+    r,
+    v,
+    t,
+    sp,
+    limits_fn,
+    *,
+    resolution,
+    kp,
+    kd,
+    max_replans,
+    back_plan: LineState | None = None,
+):
+    r"""One control step along the line, planning the way back itself when it is due
+    (:func:`line_advance` then :func:`line_replan`; single-sample use: under ``jax.vmap`` its
+    ``lax.cond`` plans at every step, which the batch rollout avoids).
+
+    ``back_plan``: the plan from rest at ``r`` to use if a new line is due (None: planned here).
+    When the budget of new laws is spent at a stop, the line is ``done`` (the caller holds).
+
+    Returns:
+        ``(new_state, a_along, done, lo, hi)``.
+    """
+    step = line_advance(
+        state, r, v, t, sp, limits_fn, resolution=resolution, kp=kp, kd=kd, max_replans=max_replans
+    )
+
+    def plan_back():
+        plan = back_plan
+        if plan is None:
+            plan = line_plan_checked(limits_fn, r, v * 0, sp, t)[0]
+        return line_replan(step, plan, t)
+
+    step = jax.lax.cond(step.replan, plan_back, lambda: step)
+    return step.state, step.a_along, step.done | step.exhausted, step.lo, step.hi

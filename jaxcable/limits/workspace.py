@@ -19,8 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcable.limits import accel_limits
-from jaxcable.robot import CableRobot
+from jaxcable.errors import InputError
+from jaxcable.limits.api import accel_limits
+from jaxcable.model.robot import CableRobot
 
 __all__ = ["static_equilibrium", "slice_mask", "slice_barycentre"]
 
@@ -58,13 +59,18 @@ def slice_mask(robot: CableRobot, z: float, broken=None, *, n: int = 241, bounde
     return xs, ys, np.asarray(static_equilibrium(robot, r, broken, bounded=bounded))
 
 
-def slice_barycentre(robot: CableRobot, z: float, broken=None, *, n: int = 241,
-                     bounded: bool = False) -> np.ndarray:  # fmt: skip
+def slice_barycentre(
+    robot: CableRobot, z: float, broken=None, *, n: int = 241, bounded: bool = False
+) -> np.ndarray:
     r"""The safe pose of the paper: ``(x, y, z)`` with ``x, y`` the barycentre of the slice at
-    ``z`` (:func:`slice_mask`, area-weighted on the grid). Raises ``ValueError`` if the slice is
-    empty."""
+    ``z`` (:func:`slice_mask`, area-weighted on the grid). Raises
+    :class:`~jaxcable.errors.InputError` if the slice is empty."""
     xs, ys, mask = slice_mask(robot, z, broken, n=n, bounded=bounded)
     if not mask.any():
-        raise ValueError(f"z = {z}: the residual workspace has no point at this height")
+        raise InputError(
+            f"z: the residual workspace has no point at the height z = {z:g} m",
+            fix="choose another height",
+            field="z",
+        )
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     return np.array([X[mask].mean(), Y[mask].mean(), z])

@@ -1,0 +1,219 @@
+r"""The recovery's data: a failure (:class:`FailureCase`), the strategy's settings
+(:class:`Settings`), the phases (:class:`Phase`), and a rollout's results (:class:`Trajectory`,
+:class:`Summary`). PyTrees: every float is a differentiable leaf; sizes, method names and
+counts are static fields (they fix shapes and compiled code)."""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from jaxcable.errors import InputError
+
+__all__ = ["FailureCase", "Settings", "Trajectory", "Summary", "Phase", "PHASES"]
+
+
+class Phase(enum.IntEnum):
+    """Phase of a rollout (the ``phase`` time series); usable in ``jnp.where``."""
+
+    NOMINAL = 0  # before the failure is detected: the nominal straight motion
+    CONNECTING = 1  # the connecting path (section 3.1)
+    LINE = 2  # the straight line to the safe pose (sections 3.2-3.3)
+    HOLD = 3  # holding at the safe pose after the line
+
+
+#: Phase names by value (store attributes, plots).
+PHASES = tuple(p.name.lower() for p in Phase)
+#: The quality bar of the recovery: at the SP within this distance [m] and speed [m/s].
+REACHED_POS, REACHED_SPEED = 5e-3, 1e-2
+
+
+def _static(default):
+    return dataclasses.field(default=default, metadata=dict(static=True))
+
+
+def _concrete_float(x) -> np.ndarray | None:
+    r"""``x`` as a float NumPy array if it is a concrete float value (a Python float, a NumPy
+    or JAX float array), else None: PyTrees are also rebuilt from tracers, ``in_axes`` integers
+    and placeholders, which validation must let through."""
+    if isinstance(x, bool) or isinstance(x, jax.core.Tracer):
+        return None
+    if isinstance(x, float):  # not int: in_axes and placeholders are ints
+        return np.asarray(x)
+    if isinstance(x, np.ndarray | jax.Array) and np.issubdtype(x.dtype, np.floating):
+        try:
+            return np.asarray(x)
+        except Exception:  # noqa: BLE001 - a non-addressable or deleted array: skip
+            return None
+    return None
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class FailureCase:
+    r"""A failure: cable ``broken`` (0-based, an integer leaf so it can be vmapped) fails at
+    ``t_fail`` [s] with the end effector at ``r_fail`` (3,) [m] moving at ``v_fail`` (3,) [m/s];
+    the safe pose is ``sp`` (3,) [m]."""
+
+    r_fail: jax.Array
+    v_fail: jax.Array
+    t_fail: jax.Array
+    sp: jax.Array
+    broken: jax.Array
+
+    def __post_init__(self):
+        # Concrete float leaves are checked (batched cases too: a leading axis is allowed);
+        # tracers and in_axes placeholders pass. Whether the points suit a robot is checked by
+        # :func:`jaxcable.recovery.rollout.check_case`.
+        for name in ("r_fail", "v_fail", "sp"):
+            x = _concrete_float(getattr(self, name))
+            if x is not None and (x.ndim < 1 or x.shape[-1] != 3):
+                raise InputError(
+                    f"{name}: expected a point [x, y, z], got shape {x.shape}", field=name
+                )
+            if x is not None and not np.all(np.isfinite(x)):
+                raise InputError(f"{name}: expected finite values, got {x.tolist()}", field=name)
+        t = _concrete_float(self.t_fail)
+        if t is not None and not (np.all(np.isfinite(t)) and np.all(t >= 0)):
+            raise InputError(
+                f"t_fail: expected a finite, non-negative time [s], got {t.tolist()}",
+                field="t_fail",
+            )
+
+
+#: Connecting-path strategies and line-limit methods of :class:`Settings`.
+CONNECT_METHODS = ("lp", "iterative")
+LIMITS_METHODS = ("exact", "iterative")
+_POSITIVE = ("connect_threshold", "max_connect_s", "kp", "kd", "kp_line", "kd_line", "stab_omega")
+_NON_NEGATIVE = ("detection_delay", "limits_resolution")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    r"""Strategy and simulation settings. Floats are leaves (differentiable); the rest static.
+
+    Attributes:
+        connect_threshold: end of the connecting path, speed orthogonal to d [m/s].
+        detection_delay: failure detection delay [s].
+        max_connect_s: longest connecting path before the line starts anyway [s].
+        kp, kd: PD gains of the nominal and hold phases [1/s^2, 1/s].
+        kp_line, kd_line: gains of the line phase (along and across the line).
+        limits_resolution: positions along the line are rounded down to this step for the
+            acceleration limits [m] (0: exact position).
+        stab_omega: constraint stabilisation of the plant [rad/s].
+        connect: ``"lp"`` or ``"iterative"`` (static).
+        limits_method: ``"exact"`` or ``"iterative"`` for the line's limits (static).
+        rate: control rate [Hz]; substeps: plant steps per control step; duration: [s]
+            (static: they fix the number of steps).
+        max_replans: bound on new polynomials on the line (static).
+        angles: rotations tried by the iterative connecting path (static).
+    """
+
+    connect_threshold: jax.Array = 0.01
+    detection_delay: jax.Array = 0.0
+    max_connect_s: jax.Array = 0.5
+    kp: jax.Array = 400.0
+    kd: jax.Array = 40.0
+    kp_line: jax.Array = 400.0
+    kd_line: jax.Array = 40.0
+    limits_resolution: jax.Array = 0.0
+    stab_omega: jax.Array = 200.0
+    connect: str = _static("lp")
+    limits_method: str = _static("exact")
+    rate: float = _static(1000.0)
+    substeps: int = _static(4)
+    duration: float = _static(2.0)
+    max_replans: int = _static(3)
+    angles: int = _static(7)
+
+    def __post_init__(self):
+        def bad(field, problem, fix=None):
+            raise InputError(f"{field}: {problem}", fix=fix, field=field)
+
+        if self.connect not in CONNECT_METHODS:
+            bad("connect", f"expected one of {CONNECT_METHODS}, got {self.connect!r}")
+        if self.limits_method not in LIMITS_METHODS:
+            bad("limits_method", f"expected one of {LIMITS_METHODS}, got {self.limits_method!r}")
+        for name, lo in (("substeps", 1), ("max_replans", 0), ("angles", 2)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
+                bad(name, f"expected an integer >= {lo}, got {value!r}")
+        for name in ("rate", "duration"):
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not (np.isfinite(value) and value > 0)
+            ):
+                bad(name, f"expected a positive number, got {value!r}")
+        if self.duration * self.rate < 1:
+            bad("duration", f"{self.duration} s at {self.rate} Hz is less than one control step")
+        for name in _POSITIVE + _NON_NEGATIVE:
+            x = _concrete_float(getattr(self, name))
+            if x is None:
+                continue
+            ok = np.isfinite(x) & ((x > 0) if name in _POSITIVE else (x >= 0))
+            if not np.all(ok):
+                kind = "positive" if name in _POSITIVE else "non-negative"
+                bad(name, f"expected a finite, {kind} number, got {x.tolist()}")
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration * self.rate))
+
+
+class Trajectory(NamedTuple):
+    r"""Time series at the control rate (leading axis: steps). ``t`` [s]; ``r``, ``v`` true
+    position and velocity (3,); ``r_est``; ``tau`` plant tensions (m,) [N] at the end of the
+    control period; ``c`` applied torques (m,) [N m]; ``a_cmd`` (3,); ``phase``; ``lo``, ``hi``
+    limits along the line (NaN outside the line phase); ``v_perp`` speed orthogonal to the
+    direction of the SP; ``taut`` (m,)."""
+
+    t: jax.Array
+    r: jax.Array
+    v: jax.Array
+    r_est: jax.Array
+    tau: jax.Array
+    c: jax.Array
+    a_cmd: jax.Array
+    phase: jax.Array
+    lo: jax.Array
+    hi: jax.Array
+    v_perp: jax.Array
+    taut: jax.Array
+
+
+class Summary(NamedTuple):
+    r"""Scalars of a rollout (times in s, NaN if the event did not happen).
+
+    ``reached_sp``: within 5 mm and 1 cm/s of the SP at the end. ``connecting_path_s``: from
+    the detection to the start of the line; ``recovery_time_s``: from the failure to the end of
+    the line (holding starts). Tensions: of the live cables after the failure, in the plant.
+    ``limits_violated``: a live plant tension left ``[tau_min - 0.5, tau_max + 0.5]`` N after
+    the failure, a commanded torque had to be saturated, the line crossed points with no
+    admissible acceleration, or the connecting-path constraints could not be met. The counts
+    say which (control steps); ``tension_clipped_steps`` counts commanded tensions clipped to
+    their bounds (feedback terms asking slightly more than the cables give), not a
+    violation."""
+
+    reached_sp: jax.Array
+    final_position_error_m: jax.Array
+    final_speed_m_s: jax.Array
+    connecting_path_s: jax.Array
+    recovery_time_s: jax.Array
+    min_live_tension_N: jax.Array
+    max_live_tension_N: jax.Array
+    max_abs_torque_Nm: jax.Array
+    limits_violated: jax.Array
+    tension_clipped_steps: jax.Array
+    torque_saturated_steps: jax.Array
+    plant_tension_violations: jax.Array
+    connect_failed_steps: jax.Array
+    line_infeasible_steps: jax.Array
+    scenario: jax.Array
+    replans: jax.Array

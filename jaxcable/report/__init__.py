@@ -1,0 +1,13 @@
+r"""Reports: figures in the style of the paper, paper comparisons computed from results, and
+the ``figures`` pipeline.
+
+* :mod:`~jaxcable.report.plots`: Matplotlib figures of sweep and rollout datasets (no pyplot);
+* :mod:`~jaxcable.report.comparison`: the README's paper-comparison numbers from datasets;
+* :mod:`~jaxcable.report.figures`: regenerate ``figures/`` and the README blocks.
+
+Imports the engine layers and :mod:`jaxcable.io`; never the CLI.
+"""
+
+from jaxcable.report import comparison, plots
+
+__all__ = ["comparison", "plots"]

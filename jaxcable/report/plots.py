@@ -1,0 +1,351 @@
+r"""Figures of sweeps in the style of the paper: heat maps (Figs. 5-6) and lines (Fig. 7).
+
+The functions take an :class:`xarray.Dataset` (:func:`jaxcable.store.open_sweep` or
+:func:`jaxcable.sweep.compute`) and return a :class:`matplotlib.figure.Figure` built without
+pyplot (no global state; works headless). In a notebook, display the returned figure or pass
+your own ``fig``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxcable.errors import PlotError
+
+__all__ = ["select", "plot_maps", "plot_lines", "line_envelope", "plot_dataset", "PlotError"]
+
+_TITLES = {False: "without actuator dynamics", True: "with actuator dynamics"}
+_VAR_LABEL = {"a_max": "maximum acceleration", "a_min": "minimum acceleration"}
+
+
+def select(ds, sel: dict | None = None, keep: tuple[str, ...] = ()):
+    r"""Select ``sel`` (name -> value, nearest coordinate) and squeeze length-1 dimensions
+    that are not in ``keep``; raise :class:`PlotError` naming any dimension left over."""
+    sel = dict(sel or {})
+    for name, value in list(sel.items()):
+        if name not in ds.dims:
+            raise PlotError(
+                f"sel: {name!r} is no dimension of the dataset; dimensions are {list(ds.dims)}",
+                field="sel",
+            )
+        coord = ds[name]
+        if coord.dtype == bool:
+            sel[name] = bool(value) if not isinstance(value, str) else value.lower() == "true"
+    exact = {k: v for k, v in sel.items() if ds[k].dtype == bool}
+    near = {k: v for k, v in sel.items() if k not in exact}
+    if exact:
+        ds = ds.sel(exact)
+    if near:
+        ds = ds.sel(near, method="nearest")
+    extra = [d for d in ds.dims if d not in keep and ds.sizes[d] > 1]
+    if extra:
+        choices = "; ".join(
+            f"{d}: {np.asarray(ds[d].values)[:6].round(6).tolist()}"
+            + (" ..." if ds.sizes[d] > 6 else "")
+            for d in extra
+        )
+        first = np.asarray(ds[extra[0]].values).ravel()[0]
+        raise PlotError(
+            f"sel: the plot needs one value of {extra} ({choices})",
+            fix=f"pass sel={{{extra[0]!r}: {first:g}}} (nearest value)",
+            cli_fix=f"pass --sel NAME=VALUE (nearest), e.g. --sel {extra[0]}={first:g}",
+            field="sel",
+        )
+    return ds.squeeze([d for d in ds.dims if d not in keep and ds.sizes[d] == 1], drop=False)
+
+
+def _new_figure(fig, ncols, nrows=1):
+    from matplotlib.figure import Figure
+
+    if fig is None:
+        fig = Figure(figsize=(5.6 * ncols, 3.9 * nrows), layout="constrained")
+    axes = np.asarray(fig.subplots(nrows, ncols, squeeze=False))
+    return fig, axes
+
+
+def plot_maps(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
+    r"""Heat maps of ``var`` (``"a_max"``, ``"a_min"`` or ``"both"``) over ``(x, y)``, one
+    panel per ``actuator`` variant with one shared colour scale per variable, the safe pose
+    marked, the anchors drawn (the broken one crossed) and the static stability boundary
+    (``a_min = 0``, dashed) drawn. Infeasible points are grey."""
+    import matplotlib as mpl
+
+    if var not in ("a_max", "a_min", "both"):
+        raise PlotError(f"var: expected a_max, a_min or both, got {var!r}", field="var")
+    ds = select(ds, sel, keep=("actuator", "x", "y"))
+    if "x" not in ds.dims or "y" not in ds.dims:
+        raise PlotError(f"a map needs x and y dimensions; this sweep has {list(ds.dims)}")
+    variables = ["a_max", "a_min"] if var == "both" else [var]
+    acts = [bool(a) for a in np.atleast_1d(ds["actuator"].values)]
+    fig, axes = _new_figure(fig, len(acts), len(variables))
+    base = mpl.colormaps["viridis"].with_extremes(bad="0.85")
+    x, y = ds["x"].values, ds["y"].values
+    anchors = np.asarray(ds.attrs["robot"]["anchors"])
+    broken = int(ds.attrs.get("broken_cable", 0))
+    target = ds.attrs.get("target")
+    for row, name in enumerate(variables):
+        data = ds[name].transpose(..., "x", "y")
+        lo, hi = float(np.nanmin(data.values)), float(np.nanmax(data.values))
+        cmap = base
+        norm = mpl.colors.Normalize(vmin=lo, vmax=hi)
+        if name == "a_min" and lo < 0 < hi:
+            # Diverging about 0: blue is the static stability zone (a_min < 0, Fig. 6).
+            cmap = mpl.colormaps["RdBu_r"].with_extremes(bad="0.85")
+            norm = mpl.colors.TwoSlopeNorm(vcenter=0.0, vmin=lo, vmax=hi)
+        for col, act in enumerate(acts):
+            ax = axes[row, col]
+            part = data.sel(actuator=act) if "actuator" in data.dims else data
+            vals = np.asarray(part.values).T  # (y, x) for pcolormesh
+            mesh = ax.pcolormesh(x, y, vals, cmap=cmap, norm=norm, shading="nearest")
+            a_min = ds["a_min"].sel(actuator=act) if "actuator" in ds["a_min"].dims else ds.a_min
+            zmin = np.asarray(a_min.transpose("x", "y").values).T
+            if np.nanmin(zmin) < 0 < np.nanmax(zmin):
+                ax.contour(
+                    x,
+                    y,
+                    np.nan_to_num(zmin, nan=np.nanmax(zmin)),
+                    levels=[0.0],
+                    colors="k",
+                    linestyles="--",
+                    linewidths=1.2,
+                )
+            for i, a in enumerate(anchors):
+                style = (
+                    dict(marker="x", color="red", s=70)
+                    if i + 1 == broken
+                    else dict(marker="s", color="k", s=25)
+                )
+                ax.scatter([a[0]], [a[1]], zorder=3, clip_on=False, **style)
+            if target is not None and ds.attrs.get("direction_rule") == "towards":
+                ax.scatter(
+                    [target[0]],
+                    [target[1]],
+                    marker="*",
+                    s=160,
+                    color="white",
+                    edgecolors="k",
+                    zorder=4,
+                    label="SP",
+                )
+            ax.set_aspect("equal")
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel("y [m]")
+            letter = "abcdefgh"[row * len(acts) + col]
+            ax.set_title(f"({letter}) {_VAR_LABEL[name]}, {_TITLES[act]}", fontsize=10)
+        fig.colorbar(mesh, ax=list(axes[row]), label=f"{name} [m/s$^2$]", shrink=0.9)
+    z = ds["z"].values if "z" in ds.coords else None
+    where = f" at z = {float(np.ravel(z)[0]):g} m" if z is not None and np.size(z) == 1 else ""
+    label = f"cable {broken} broken" if broken else "intact robot"
+    fig.suptitle(
+        f"{ds.attrs.get('sweep_name', '')}: limits towards the SP{where}, {label}; "
+        "dashed: a_min = 0 (static stability boundary); grey: infeasible",
+        fontsize=10,
+    )
+    return fig
+
+
+def line_envelope(ds):
+    r"""The off-line envelope of a lines sweep (paper Fig. 7): at every distance the minimum
+    over the lines of the maxima and the maximum of the minima (lines infeasible there are
+    skipped). Returns ``(env_max, env_min)`` DataArrays without the ``direction`` dimension."""
+    if "direction" not in ds.dims or "distance" not in ds.dims:
+        raise PlotError(f"an envelope needs direction and distance dimensions: {list(ds.dims)}")
+    return ds["a_max"].min("direction", skipna=True), ds["a_min"].max("direction", skipna=True)
+
+
+def plot_lines(ds, *, sel: dict | None = None, fig=None):
+    r"""Fig. 7 style: limits against the signed distance along each line, maxima red, minima
+    blue, the off-line envelope black; one panel per ``actuator`` variant, shared y scale."""
+    ds = select(ds, sel, keep=("actuator", "direction", "distance"))
+    acts = [bool(a) for a in np.atleast_1d(ds["actuator"].values)]
+    fig, axes = _new_figure(fig, len(acts))
+    env_max, env_min = line_envelope(ds)
+    s = ds["distance"].values
+    for col, act in enumerate(acts):
+        ax = axes[0, col]
+
+        def part(da, act=act):
+            return da.sel(actuator=act) if "actuator" in da.dims else da
+
+        hi = part(ds["a_max"]).transpose("direction", "distance").values
+        lo = part(ds["a_min"]).transpose("direction", "distance").values
+        for i in range(hi.shape[0]):
+            ax.plot(s, hi[i], color="tab:red", lw=0.9, alpha=0.7, label="max" if i == 0 else None)
+            ax.plot(s, lo[i], color="tab:blue", lw=0.9, alpha=0.7, label="min" if i == 0 else None)
+        ax.plot(s, part(env_max).values, color="k", lw=2.2, label="off-line envelope")
+        ax.plot(s, part(env_min).values, color="k", lw=2.2)
+        ax.axhline(0.0, color="0.5", lw=0.6)
+        ax.axvline(0.0, color="0.5", lw=0.6, ls=":")
+        ax.set_xlabel("signed distance from the SP along the line [m]")
+        ax.set_ylabel("acceleration along d [m/s$^2$]")
+        ax.set_title(f"({'ab'[col]}) {_TITLES[act]}", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    y = [ax.get_ylim() for ax in axes[0]]
+    for ax in axes[0]:
+        ax.set_ylim(min(a for a, _ in y), max(b for _, b in y))
+    n = ds.sizes["direction"]
+    fig.suptitle(
+        f"{ds.attrs.get('sweep_name', '')}: limits along {n} lines through the SP "
+        f"(d = -e; distance > 0 on the sector side)",
+        fontsize=10,
+    )
+    return fig
+
+
+def plot_dataset(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
+    r"""Draw a sweep the way its geometry suggests: lines for a lines sweep, maps otherwise."""
+    if ds.attrs.get("direction_rule") == "line":
+        return plot_lines(ds, sel=sel, fig=fig)
+    return plot_maps(ds, var, sel=sel, fig=fig)
+
+
+# --------------------------------------------------------------------------- recovery (Figs. 8-15)
+
+#: The paper's colours: cable/motor 1 blue, 2 red, 3 green, 4 violet; phases blue (nominal),
+#: red (connecting path), black (straight line), green (hold).
+CABLE_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple")
+PHASE_COLOURS = ("tab:blue", "tab:red", "k", "tab:green")
+PHASE_NAMES = ("nominal", "connecting path", "straight line", "hold at SP")
+
+
+def _phase_lines(ax, t, phase):
+    for k in np.flatnonzero(np.diff(phase) != 0):
+        ax.axvline(t[k], color="0.4", ls="--", lw=0.8)
+
+
+def plot_motion_laws(traces: dict, fig=None):
+    r"""Fig. 8: for each start distance (dict key [m]) a :class:`~jaxcable.simulate.LineTrace`:
+    distance to the SP, speed and acceleration against time, with the limits (dashed)."""
+    fig, axes = _new_figure(fig, len(traces), 3)
+    for col, (dist, tr) in enumerate(traces.items()):
+        t = np.asarray(tr.t)
+        panels = [
+            (np.asarray(tr.x), "distance to SP [m]"),
+            (np.asarray(tr.v), "speed towards SP [m/s]"),
+            (np.asarray(tr.a), "acceleration [m/s$^2$]"),
+        ]
+        for row, (y, label) in enumerate(panels):
+            ax = axes[row, col]
+            ax.plot(t, y, color="k", lw=1.4)
+            if row == 2:
+                ax.plot(t, np.asarray(tr.hi), color="tab:red", ls="--", lw=1, label="a_max")
+                ax.plot(t, np.asarray(tr.lo), color="tab:blue", ls="--", lw=1, label="a_min")
+                ax.legend(fontsize=8)
+            ax.axhline(0, color="0.6", lw=0.6)
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+            if row == 2:
+                ax.set_xlabel("time [s]")
+        beyond = -float(np.min(np.asarray(tr.x)))
+        extra = f", first stop {beyond:.2f} m past the SP" if int(tr.scenario) == 3 else ""
+        axes[0, col].set_title(
+            f"({'abc'[col % 3]}) start {dist:g} m from the SP: scenario {int(tr.scenario)}{extra}",
+            fontsize=9,
+        )
+    fig.suptitle(
+        "Fig. 8: straight-line motion laws from 0.64 m/s (ideal tracking, exact limits)",
+        fontsize=10,
+    )
+    return fig
+
+
+def plot_xy(ds, boundary=None, fig=None):
+    r"""Fig. 9: the xy trajectory of a rollout dataset
+    (:func:`jaxcable.store.trajectory_dataset`) coloured by phase, with the static stability
+    boundary (``boundary = (xs, ys, mask)`` of :func:`jaxcable.workspace.slice_mask`)."""
+    fig, axes = _new_figure(fig, 1)
+    ax = axes[0, 0]
+    r, phase = ds["r"].values, ds["phase"].values
+    for p, (colour, name) in enumerate(zip(PHASE_COLOURS, PHASE_NAMES, strict=True)):
+        sel = phase == p
+        if sel.any():
+            ax.plot(r[sel, 0], r[sel, 1], ".", ms=2, color=colour, label=name)
+    if boundary is not None:
+        xs, ys, mask = boundary
+        ax.contour(
+            xs, ys, mask.T.astype(float), levels=[0.5], colors="k", linestyles="--", linewidths=1
+        )
+    anchors = np.asarray(ds.attrs["robot"]["anchors"])
+    broken = int(ds.attrs.get("case_broken_cable", 0))
+    for i, a in enumerate(anchors):
+        style = (
+            dict(marker="x", color="red", s=70)
+            if i + 1 == broken
+            else dict(marker="s", color="k", s=25)
+        )
+        ax.scatter([a[0]], [a[1]], clip_on=False, **style)
+    sp = r[-1]
+    ax.scatter([sp[0]], [sp[1]], marker="*", s=150, color="white", edgecolors="k", zorder=4)
+    ax.set_aspect("equal")
+    ax.set_xlim(anchors[:, 0].min() - 0.05, anchors[:, 0].max() + 0.05)
+    ax.set_ylim(anchors[:, 1].min() - 0.05, anchors[:, 1].max() + 0.05)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8, loc="upper left")
+    ax.set_title(
+        "Fig. 9: trajectory in the xy-plane; dashed: static stability boundary at the SP height",
+        fontsize=9,
+    )
+    return fig
+
+
+def plot_3d(ds, fig=None):
+    r"""Fig. 10: the trajectory in 3-D coloured by phase."""
+    from matplotlib.figure import Figure
+
+    fig = fig or Figure(figsize=(6, 5), layout="constrained")
+    ax = fig.add_subplot(projection="3d")
+    r, phase = ds["r"].values, ds["phase"].values
+    for p, (colour, name) in enumerate(zip(PHASE_COLOURS, PHASE_NAMES, strict=True)):
+        sel = phase == p
+        if sel.any():
+            ax.plot(r[sel, 0], r[sel, 1], r[sel, 2], ".", ms=2, color=colour, label=name)
+    anchors = np.asarray(ds.attrs["robot"]["anchors"])
+    ax.scatter(anchors[:, 0], anchors[:, 1], anchors[:, 2], color="k", marker="s")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.legend(fontsize=8)
+    ax.set_title("Fig. 10: end-effector trajectory", fontsize=9)
+    return fig
+
+
+def plot_series(ds, what: str = "r", title: str = "", ax=None, fig=None):
+    r"""Figs. 11-15: coordinates (``what="r"``: x red, y green, z blue), cable tensions
+    (``"tension"``) or motor torques (``"torque"``; cables blue, red, green, violet) against
+    time, with the phase changes dashed."""
+    if ax is None:
+        fig, axes = _new_figure(fig, 1)
+        ax = axes[0, 0]
+    t, phase = ds["time"].values, ds["phase"].values
+    data = ds[what].values
+    if what == "r":
+        colours, labels, unit = ("tab:red", "tab:green", "tab:blue"), ("x", "y", "z"), "m"
+    else:
+        m = data.shape[1]
+        colours = [CABLE_COLOURS[i % 4] for i in range(m)]
+        name = "cable" if what == "tension" else "motor"
+        labels = [f"{name} {i + 1}" for i in range(m)]
+        unit = "N" if what == "tension" else "N m"
+    for i, (colour, label) in enumerate(zip(colours, labels, strict=True)):
+        ax.plot(t, data[:, i], color=colour, lw=1.2, label=label)
+    _phase_lines(ax, t, phase)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"{ {'r': 'position', 'tension': 'tension', 'torque': 'torque'}[what] } [{unit}]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    ax.set_title(title, fontsize=9)
+    return fig if fig is not None else ax.figure
+
+
+def plot_pair(left, right, what: str, titles: tuple[str, str], suptitle: str, fig=None):
+    r"""Two rollouts side by side (Figs. 14-15) with a shared y scale."""
+    fig, axes = _new_figure(fig, 2)
+    for ax, ds, title in zip(axes[0], (left, right), titles, strict=True):
+        plot_series(ds, what, title, ax=ax)
+    lims = [ax.get_ylim() for ax in axes[0]]
+    for ax in axes[0]:
+        ax.set_ylim(min(a for a, _ in lims), max(b for _, b in lims))
+    fig.suptitle(suptitle, fontsize=10)
+    return fig
