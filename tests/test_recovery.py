@@ -177,8 +177,10 @@ def test_quintic_boundary_conditions():
 LINE_TOL = 2e-3
 
 
-def _synthetic_line(v0, L, lo, hi, steps=6000, dt=1e-3):
-    """The planner along x with constant limits [lo, hi] and ideal tracking."""
+def _synthetic_line(v0, L, lo, hi, steps=6000, dt=1e-3, max_replans=4):
+    """The planner along x with constant limits [lo, hi] and ideal tracking. Returns the end
+    position, whether the line finished, the scenario, and per step the position, the command
+    along the line, the mode, and whether the law's command was clipped to the limits."""
     sp = jnp.array([L, 0.0, 0.0])
 
     def limits_fn(r, d, v):
@@ -190,53 +192,109 @@ def _synthetic_line(v0, L, lo, hi, steps=6000, dt=1e-3):
 
     def step(carry, k):
         r, v, state, done = carry
-        new, a, fin, _, _ = pl.line_step(state, r, v, k * dt, sp, limits_fn, resolution=0.0,
-                                         kp=400.0, kd=40.0, max_replans=4)  # fmt: skip
-        new = jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), state, new)
-        acc = jnp.where(done, 0.0, a) * new.d
+        t = k * dt
+        out = pl.line_advance(state, r, v, t, sp, limits_fn, resolution=0.0, kp=400.0,
+                              kd=40.0, max_replans=max_replans)  # fmt: skip
+        back = pl.line_replan(out, pl.line_plan_checked(limits_fn, r, v * 0, sp, t)[0], t)
+        out = jax.tree_util.tree_map(lambda a, b: jnp.where(out.replan, a, b), back, out)
+        new = jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), state, out.state)
+        acc = jnp.where(done, 0.0, out.a_along) * new.d
         v = jnp.where(done, v * 0, v + dt * acc)
-        return (r + dt * v, v, new, done | fin), (r[0], acc @ jnp.array([1.0, 0, 0]))
+        fin = out.done | out.exhausted
+        trace = (r[0], acc @ jnp.array([1.0, 0, 0]), new.mode, ~done & out.clipped)
+        return (r + dt * v, v, new, done | fin), trace
 
-    (r, v, state, done), (x, a) = jax.lax.scan(step, (r, v, state, False), jnp.arange(steps))
-    return float(r[0]), bool(done), int(state.scenario), np.asarray(x), np.asarray(a)
+    (r, v, state, done), (x, a, mode, clipped) = jax.lax.scan(
+        step, (r, v, state, False), jnp.arange(steps)
+    )
+    return dict(end=float(r[0]), done=bool(done), scenario=int(state.scenario), x=np.asarray(x),
+                a=np.asarray(a), mode=np.asarray(mode), clipped=np.asarray(clipped))  # fmt: skip
 
 
 def test_planner_scenario_1_feasible_polynomial():
-    x_end, done, scenario, x, a = _synthetic_line(0.64, 1.3, -20.0, 20.0)
-    assert done and scenario == 1 and abs(x_end - 1.3) < LINE_TOL
-    assert a.min() >= -20 - 1e-9 and a.max() <= 20 + 1e-9
+    out = _synthetic_line(0.64, 1.3, -20.0, 20.0)
+    assert out["done"] and out["scenario"] == pl.Scenario.FEASIBLE
+    assert abs(out["end"] - 1.3) < LINE_TOL
+    # The law itself respects the limits: it is followed without a single clip or brake.
+    assert not out["clipped"].any() and set(out["mode"].tolist()) == {pl.Mode.FOLLOW}
 
 
 def test_planner_scenario_2_brake_to_p_then_stop_at_sp():
     # Stopping needs 1.25 m/s^2 on average over 1.3 m, within the 1.3 limit, but no quintic
     # (deeper than its average deceleration) fits: brake at the limit to P, then the last law.
-    x_end, done, scenario, x, a = _synthetic_line(1.8, 1.3, -1.3, 20.0)
-    assert scenario == 2 and done and abs(x_end - 1.3) < LINE_TOL
-    assert x.max() <= 1.3 + 1e-3  # stops at the SP without passing it
-    assert a.min() >= -1.3 - 1e-9  # braking never beyond the limit
+    out = _synthetic_line(1.8, 1.3, -1.3, 20.0)
+    assert out["scenario"] == pl.Scenario.BRAKE_TO_P and out["done"]
+    assert abs(out["end"] - 1.3) < LINE_TOL and out["x"].max() <= 1.3 + 1e-3  # not past the SP
+    braking = out["mode"] == pl.Mode.BRAKE
+    assert braking.any() and np.allclose(out["a"][braking][1:], -1.3)  # at the limit, to P
+    # The last law, from P, stays within the limits with no clip: what P_MARGIN is for.
+    final = out["mode"] == pl.Mode.FINAL
+    assert final.sum() > 100 and not out["clipped"][final].any()
+
+
+def test_planner_p_margin_is_what_keeps_the_last_law_feasible(monkeypatch):
+    # The paper's P (a constant deceleration of exactly |lo| from P) gives a last law that
+    # dips to 1.375 times the limit: with P_MARGIN = 1 the clip count detects it.
+    monkeypatch.setattr(pl, "P_MARGIN", 1.0)
+    out = _synthetic_line(1.8, 1.3, -1.3, 20.0)
+    final = out["mode"] == pl.Mode.FINAL
+    assert final.any() and out["clipped"][final].sum() > 10
 
 
 def test_planner_scenario_3_pass_stop_and_return():
     # v0^2 / (2 * 1.0) = 1.62 m > 1.3 m: cannot stop before the SP.
-    x_end, done, scenario, x, a = _synthetic_line(1.8, 1.3, -1.0, 20.0)
-    assert scenario == 3 and done and abs(x_end - 1.3) < LINE_TOL
-    assert x.max() > 1.3 + 0.2  # it went past the SP and came back
-    assert a.min() >= -1.0 - 1e-9
+    out = _synthetic_line(1.8, 1.3, -1.0, 20.0)
+    assert out["scenario"] == pl.Scenario.OVERSHOOT_AND_RETURN and out["done"]
+    assert abs(out["end"] - 1.3) < LINE_TOL
+    assert out["x"].max() > 1.3 + 0.2  # it went past the SP and came back
+    assert (out["mode"] == pl.Mode.OVERSHOOT).any() and not out["clipped"].any()
     # First a feasible polynomial wherever one exists:
-    assert _synthetic_line(1.5, 1.3, -1.5, 20.0)[2] == 1
+    assert _synthetic_line(1.5, 1.3, -1.5, 20.0)["scenario"] == pl.Scenario.FEASIBLE
+    # No new law left at the stop: the line gives up there (flagged), never brakes for ever.
+    out = _synthetic_line(1.8, 1.3, -1.0, 20.0, max_replans=0)
+    assert out["done"] and out["x"].max() > 1.3 + 0.2 and abs(out["end"] - 1.3) > 0.2
+
+
+def _brake_state(sv_sign, replans):
+    d = jnp.array([1.0, 0.0, 0.0])
+    state = pl.line_plan(jnp.zeros(3), jnp.zeros(3), jnp.array([1.3, 0.0, 0.0]), 0.0, 1.0)
+    return dataclasses.replace(state, mode=jnp.asarray(pl.Mode.BRAKE),
+                               replans=jnp.asarray(replans)), sv_sign * 0.2 * d  # fmt: skip
+
+
+def test_planner_labels_a_stop_short_of_the_sp_and_a_spent_budget():
+    def limits_fn(r, d, v):
+        return jnp.asarray(-0.01), jnp.asarray(5.0)  # too weak to reach P at once
+
+    kw = dict(resolution=0.0, kp=400.0, kd=40.0, max_replans=2)
+    sp = jnp.array([1.3, 0.0, 0.0])
+    state, v = _brake_state(-1.0, 0)  # braking, stopped 0.5 m before the SP
+    out = pl.line_advance(state, jnp.array([0.5, 0, 0]), v, 1.0, sp, limits_fn, **kw)
+    assert bool(out.replan) and not bool(out.exhausted)
+    # Not scenario 3 (the SP was never passed): a stop short of it, then a new line forward.
+    assert int(out.state.scenario) == pl.Scenario.STOPPED_SHORT
+    state, v = _brake_state(-1.0, 2)  # ... with the budget of new laws spent
+    out = pl.line_advance(state, jnp.array([0.5, 0, 0]), v, 1.0, sp, limits_fn, **kw)
+    assert bool(out.exhausted) and not bool(out.replan)
+    state, v = _brake_state(+1.0, 0)  # still moving towards the SP: keep braking
+    out = pl.line_advance(state, jnp.array([0.5, 0, 0]), v, 1.0, sp, limits_fn, **kw)
+    assert not bool(out.replan) and not bool(out.exhausted)
+    assert float(out.a_along) == -0.01
 
 
 def test_fig8_motion_laws_on_the_engine_limits(paper):
     e = jnp.array([1.85, 0.55, 0.4]) - SP
     e = e / jnp.linalg.norm(e)
-    tr = jax.jit(line_rollout, static_argnames="settings")(
-        paper, SP + 1.3 * e, -0.64 * e, SP, 2, settings=Settings(duration=3.0)
-    )
+    tr = line_rollout(paper, SP + 1.3 * e, -0.64 * e, SP, 2, Settings(duration=3.0))
     x = np.asarray(tr.x)
     assert int(tr.scenario) == 1 and abs(x[-1]) < 1e-4
-    ok = np.isfinite(np.asarray(tr.lo))
-    a, lo, hi = np.asarray(tr.a)[ok], np.asarray(tr.lo)[ok], np.asarray(tr.hi)[ok]
-    assert np.all(a >= lo - 1e-6) and np.all(a <= hi + 1e-6)
+    # Scenario 1 on the engine's (position- and speed-dependent) limits: the planned law is
+    # followed in mode FOLLOW from start to end, and its command is inside the limits with a
+    # margin (not at a clip).
+    line = np.isfinite(np.asarray(tr.lo))
+    assert set(np.asarray(tr.mode)[line].tolist()) == {pl.Mode.FOLLOW}
+    a, lo, hi = np.asarray(tr.a)[line], np.asarray(tr.lo)[line], np.asarray(tr.hi)[line]
+    assert np.all(a > lo + 1e-3) and np.all(a < hi - 1e-3)
 
 
 # ------------------------------------------------------------------ the rollout
@@ -244,19 +302,134 @@ def test_fig8_motion_laws_on_the_engine_limits(paper):
 
 def test_paper_case_meets_the_quality_bar(paper_run):
     robot, case, settings, traj, s = paper_run
-    assert bool(s.reached_sp)
+    assert bool(s.reached_sp) and bool(s.clean)
     assert float(s.final_position_error_m) < 5e-3 and float(s.final_speed_m_s) < 1e-2
     assert float(s.min_live_tension_N) >= 5.0 - 0.5
-    c = np.asarray(traj.c)
-    assert np.all(c >= np.asarray(robot.c_min) - 1e-12) and np.all(c <= np.asarray(robot.c_max))
+    # The motors were never asked for more than they can give (the demand, before any clip),
+    # and no commanded tension missed its force.
+    assert float(s.max_torque_demand_Nm) <= 2.0 and int(s.torque_saturated_steps) == 0
+    assert float(s.torque_excess_Nm) == 0.0 and float(s.tension_shortfall_N) < 1e-9
     assert not bool(s.limits_violated) and int(s.plant_tension_violations) == 0
+    assert float(s.lcp_residual) < 1e-12 and int(s.retightenings) == 0
     assert 0.03 < float(s.connecting_path_s) < 0.08  # the paper: 0.051-0.058 s
     # All three coordinates reach the SP together (the paper, Fig. 11): the end effector stays
     # on the straight line, so every coordinate's remaining offset shrinks in proportion.
-    r = np.asarray(traj.r)[np.asarray(traj.phase) == 2]
+    r = np.asarray(traj.r)[np.asarray(traj.phase) == jc.Phase.LINE]
     d = (np.asarray(SP) - r[0]) / np.linalg.norm(np.asarray(SP) - r[0])
     off = (r - r[0]) - ((r - r[0]) @ d)[:, None] * d[None, :]
     assert np.linalg.norm(off, axis=1).max() < 5e-3
+
+
+def test_metrics_are_taken_where_the_strategy_ends(paper_run):
+    robot, case, settings, traj, s = paper_run
+    t, r, v = np.asarray(traj.t), np.asarray(traj.r), np.asarray(traj.v)
+    phase = np.asarray(traj.phase)
+    # The strategy ends when the line hands over to the hold: the error there, not after the
+    # hold's PD has pulled the end effector in.
+    end = np.flatnonzero(phase == jc.Phase.HOLD)[0]
+    err = np.linalg.norm(r[end] - np.asarray(SP))
+    np.testing.assert_allclose(float(s.final_position_error_m), err, rtol=1e-12)
+    assert float(s.hold_position_error_m) < 1e-6 < err  # the hold's own result, apart
+    np.testing.assert_allclose(float(s.strategy_time_s), t[end] - 1e-3 - 0.5, atol=1e-9)
+    # Recovery time: the first time after which the end effector stays within 5 mm and
+    # 1 cm/s of the SP, recomputed from the time series.
+    inside = (np.linalg.norm(r - np.asarray(SP), axis=1) < 5e-3) & (np.linalg.norm(v, axis=1)
+                                                                    < 1e-2)  # fmt: skip
+    first = np.flatnonzero(~inside)[-1] + 1
+    np.testing.assert_allclose(float(s.recovery_time_s), t[first] - 0.5, atol=1e-9)
+    assert float(s.recovery_time_s) < float(s.strategy_time_s)  # within 5 mm before the law ends
+
+
+def _case(name, *sets):
+    return load_case(SWEEPS / f"{name}.toml", list(sets))
+
+
+def test_torque_saturation_is_counted_and_sized():
+    loaded = _case("paper_case_cmin_1.1")
+    traj, s = sim(loaded.robot, loaded.case, loaded.settings)
+    assert int(s.torque_saturated_steps) > 100 and bool(s.limits_violated) and not bool(s.clean)
+    # The demand before the clip is reported: beyond the -1.1 N m the motors can give.
+    assert float(s.max_torque_demand_Nm) > 1.5
+    np.testing.assert_allclose(float(s.torque_excess_Nm), float(s.max_torque_demand_Nm) - 1.1,
+                               rtol=1e-9)  # fmt: skip
+    # The count matches the time series: line steps where a live motor sits at a torque bound
+    # (the clip). On the connecting path the LP's optimum sits on the bound by design (its
+    # torque rows are active): at the bound, not beyond it, so not counted.
+    c, phase = np.asarray(traj.c), np.asarray(traj.phase)
+    live = np.array([0, 1, 3])
+    at_bound = ((np.abs(c[:, live] + 1.1) < 1e-12) | (np.abs(c[:, live] - 2.0) < 1e-12)).any(1)
+    assert int(at_bound[phase == jc.Phase.LINE].sum()) == int(s.torque_saturated_steps)
+    assert at_bound[phase == jc.Phase.CONNECTING].any()
+
+
+def test_tension_clipping_is_counted_and_its_shortfall_sized():
+    runs = {}
+    for tau_max in (32, 37):
+        loaded = _case(f"paper_case_taumax_{tau_max}")
+        runs[tau_max] = sim(loaded.robot, loaded.case, loaded.settings)[1]
+    s32, s37 = runs[32], runs[37]
+    # tau_max = 32 N: the commanded tensions are clipped hard, tens of newtons of force missed.
+    assert int(s32.tension_clipped_steps) > 100 and float(s32.tension_shortfall_N) > 10
+    assert bool(s32.limits_violated) and not bool(s32.clean)
+    # tau_max = 37 N: clipped on ~200 steps, but by mN: counted and sized, below the 0.5 N bar.
+    assert int(s37.tension_clipped_steps) > 100
+    assert 0 < float(s37.tension_shortfall_N) < 0.5 and bool(s37.clean)
+
+
+def test_connecting_path_timeout_is_flagged():
+    loaded = _case("paper_case", "strategy.max_connect_s=0.01")
+    s = sim(loaded.robot, loaded.case, loaded.settings)[1]
+    assert bool(s.connect_timeout) and not bool(s.clean)
+    np.testing.assert_allclose(float(s.connecting_path_s), 0.01, atol=1.5e-3)
+    s = sim(*_paper_args())[1]
+    assert not bool(s.connect_timeout)
+
+
+def _paper_args():
+    loaded = _case("paper_case")
+    return loaded.robot, loaded.case, loaded.settings
+
+
+def test_replan_budget_exhausted_stops_the_strategy():
+    loaded = _case("paper_case_cmin_1.1")
+    s = sim(loaded.robot, loaded.case, loaded.settings)[1]
+    assert int(s.scenario) == pl.Scenario.OVERSHOOT_AND_RETURN and int(s.replans) >= 1
+    loaded = _case("paper_case_cmin_1.1", "strategy.max_replans=0")
+    traj, s = sim(loaded.robot, loaded.case, loaded.settings)
+    assert bool(s.replan_exhausted) and not bool(s.reached_sp) and not bool(s.clean)
+    # The defined safe behaviour: stop where the budget ran out and hold there, not brake (or
+    # accelerate away) for ever.
+    phase, r = np.asarray(traj.phase), np.asarray(traj.r)
+    hold = phase == jc.Phase.HOLD
+    assert hold.any() and np.linalg.norm(r[-1] - r[np.flatnonzero(hold)[0]]) < 0.05
+    assert float(s.hold_position_error_m) > 0.1 and float(s.hold_speed_m_s) < 1e-2
+
+
+def test_plant_warm_start_equals_the_enumeration(paper):
+    from jaxcable.recovery.plant import plant_tensions_warm
+
+    rng = np.random.default_rng(4)
+    agree = changed = 0
+    for _ in range(80):
+        r = rng.uniform([0.3, 0.3, -0.2], [2.1, 1.3, 0.7])
+        v = rng.normal(size=3) * 0.8
+        st, l0 = rest_state(paper, jnp.asarray(r), jnp.asarray(v))
+        c = jnp.asarray(rng.uniform(-2.0, 0.6, size=4))
+        alive = jnp.asarray((np.arange(4) != rng.integers(0, 5)).astype(float))
+        exact, taut = plant_tensions(paper, st, c, l0, alive, 200.0)
+        prev = jnp.asarray(rng.integers(0, 2, size=4).astype(float))
+        tau, taut_w, ok, res = plant_tensions_warm(paper, st, c, l0, alive, 200.0, prev)
+        if bool(ok):  # the guessed set is the solution: the same tensions
+            np.testing.assert_allclose(tau, exact, atol=1e-9)
+            np.testing.assert_array_equal(np.asarray(taut_w) > 0, np.asarray(exact) > 0)
+            agree += 1
+        else:  # ... or it is refused (and the rollout enumerates)
+            assert float(res) > 0 and not np.allclose(np.asarray(taut_w), np.asarray(taut))
+            changed += 1
+        tau, _, ok, res = plant_tensions_warm(paper, st, c, l0, alive, 200.0, taut)
+        assert bool(ok) and float(res) < 1e-12  # the solution's own set is always accepted
+        np.testing.assert_allclose(tau, exact, atol=1e-9)
+    assert agree >= 10 and changed >= 10
 
 
 @pytest.fixture(scope="module")
@@ -269,21 +442,19 @@ def recovery():
 @pytest.mark.slow
 def test_variants_reach_the_sp_and_stricter_cmin_connects_longer(recovery):
     runs, _ = recovery
-    for name, (s, ds) in runs.items():
+    for name, (s, _) in runs.items():
         assert s["reached_sp"], name
         assert s["min_live_tension_N"] >= 5.0 - 0.5, name
         assert s["plant_tension_violations"] == 0, name
-        robot = ds.attrs["robot"]
-        c = ds["torque"].values
-        assert np.all(c >= np.asarray(robot["c_min"]) - 1e-12), name
-        assert np.all(c <= np.asarray(robot["c_max"]) + 1e-12), name
     assert runs["cmin_1.1"][0]["connecting_path_s"] > runs["cmin_1.4"][0]["connecting_path_s"]
     # Honest flags: the c_min variants cannot respect their limits on the first part of the
     # line (notes: 0.2-0.7 m without any admissible acceleration), and say so.
     for name in ("cmin_1.1", "cmin_1.4"):
         s = runs[name][0]
         assert s["limits_violated"] and s["line_infeasible_steps"] > 0, name
-    assert not runs["paper_case"][0]["limits_violated"]
+        assert s["torque_saturated_steps"] > 0 and not s["clean"], name
+    assert runs["paper_case"][0]["clean"] and runs["taumax_37"][0]["clean"]
+    assert not runs["taumax_32"][0]["clean"]
 
 
 @pytest.mark.slow
@@ -392,9 +563,9 @@ def test_cli_simulate_summary_json_and_store(tmp_path, capsys):
     assert main(["simulate", "sweeps/paper_case.toml", "--summary-json", "--out", str(out),
                  "--set", "simulation.duration=1.5"]) == 0  # fmt: skip
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    for key in ("reached_sp", "final_position_error_m", "final_speed_m_s", "connecting_path_s",
-                "recovery_time_s", "min_live_tension_N", "max_abs_torque_Nm",
-                "limits_violated"):  # fmt: skip
+    for key in ("reached_sp", "clean", "final_position_error_m", "final_speed_m_s",
+                "connecting_path_s", "recovery_time_s", "min_live_tension_N",
+                "max_torque_demand_Nm", "limits_violated"):  # fmt: skip
         assert key in summary
     assert summary["reached_sp"] is True
     import xarray as xr

@@ -16,12 +16,13 @@ import jax
 import jax.numpy as jnp
 
 from jaxcable.model.robot import CableRobot
-from jaxcable.model.vectors import norm3
+from jaxcable.model.vectors import norm3, solve3, vecmat, weighted_gram
 
 __all__ = [
     "cable_vectors",
     "cable_lengths",
     "structure_matrix",
+    "unit_vectors",
     "wrench_matrix",
     "length_rates",
     "structure_matrix_rate",
@@ -54,6 +55,15 @@ def structure_matrix(anchors: jax.Array, r: jax.Array) -> jax.Array:
     length = norm3(vec)
     safe = jnp.where(length > 0, length, 1.0)
     return (vec / safe[:, None]).T
+
+
+def unit_vectors(anchors: jax.Array, r: jax.Array) -> tuple[jax.Array, jax.Array]:
+    r"""The columns of ``S`` as rows, ``u (m, 3)``, and the cable lengths ``(m,)`` (the
+    transpose-free form of :func:`structure_matrix` for kernels: zero rows on an anchor)."""
+    vec = cable_vectors(anchors, r)
+    length = norm3(vec)
+    safe = jnp.where(length > 0, length, 1.0)
+    return vec / safe[:, None], length
 
 
 def wrench_matrix(robot: CableRobot, r: jax.Array) -> jax.Array:
@@ -180,13 +190,20 @@ def direct_kinematics(
         safe = jnp.where(dist > 0, dist, 1.0)
         res = w * (dist - lengths)
         jac = -w[:, None] * vec / safe[:, None]  # d|a_i - r|/dr
-        jtj = jac.T @ jac
+        jtj = weighted_gram(jnp.ones_like(w), jac)
         # Marquardt damping scaled to the problem: keeps steps bounded where J is rank-deficient.
-        lam = 1e-9 * (jnp.trace(jtj) + 1.0)
-        delta = jnp.linalg.solve(jtj + lam * jnp.eye(3, dtype=dtype), -jac.T @ res)
-        # Fixed iteration count: lax.scan instead of a while loop keeps the function
-        # reverse-differentiable and its cost predictable in a control loop.
+        lam = 1e-9 * (jtj[0, 0] + jtj[1, 1] + jtj[2, 2] + 1.0)
+        # Small products unrolled and a 3 x 3 solve by the adjugate: elementwise, so a batch of
+        # them fuses (jnp.linalg and @ call a kernel per tiny matrix on XLA:CPU).
+        delta = solve3(jtj + lam * jnp.eye(3, dtype=dtype), -vecmat(res, jac))
         return r + delta, None
 
+    # Fixed iteration count (no while loop): reverse-differentiable, predictable cost in a
+    # control loop. A few iterations are unrolled (they fuse with the caller's step).
+    if iterations <= 4:
+        r = r0
+        for _ in range(iterations):
+            r, _ = step(r, None)
+        return r
     r, _ = jax.lax.scan(step, r0, None, length=iterations)
     return r

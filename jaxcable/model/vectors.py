@@ -12,6 +12,7 @@ The ``*3`` functions are the same operations on arrays whose last axis has size 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import jax
@@ -92,6 +93,37 @@ def reduce_last(op, x: jax.Array) -> jax.Array:
     return chain(op, [x[..., i] for i in range(n)])
 
 
+def rsum(x: jax.Array) -> jax.Array:
+    """Sum over a small, static last axis, unrolled (elementwise under ``jax.vmap``)."""
+    return reduce_last(jnp.add, x)
+
+
+def rmax(x: jax.Array) -> jax.Array:
+    """Maximum over a small last axis, unrolled (a reduction over a minor axis of 4 took
+    ~90 us per call for 1024 samples on XLA:CPU's YNN kernels; the unrolled chain fuses)."""
+    return reduce_last(jnp.maximum, x)
+
+
+def rmin(x: jax.Array) -> jax.Array:
+    """Minimum over a small last axis, unrolled."""
+    return reduce_last(jnp.minimum, x)
+
+
+def rany(x: jax.Array) -> jax.Array:
+    """Logical or over a small last axis, unrolled."""
+    return reduce_last(jnp.logical_or, x)
+
+
+def rnanmax(x: jax.Array) -> jax.Array:
+    """Maximum ignoring NaN over a small last axis, unrolled (NaN if all are NaN)."""
+    return chain(jnp.fmax, [x[..., i] for i in range(x.shape[-1])])
+
+
+def rnanmin(x: jax.Array) -> jax.Array:
+    """Minimum ignoring NaN over a small last axis, unrolled (NaN if all are NaN)."""
+    return chain(jnp.fmin, [x[..., i] for i in range(x.shape[-1])])
+
+
 def select_live(xs: Sequence, broken: jax.Array | None) -> list:
     r"""Drop entry ``broken`` from a list of ``m`` per-cable pytrees (-> ``m - 1`` entries).
 
@@ -104,6 +136,38 @@ def select_live(xs: Sequence, broken: jax.Array | None) -> list:
         jax.tree_util.tree_map(lambda a, b, j=j: jnp.where(j >= broken, b, a), xs[j], xs[j + 1])
         for j in range(len(xs) - 1)
     ]
+
+
+def vsum(xs):
+    """The sum of a short list of arrays, unrolled (elementwise adds)."""
+    return functools.reduce(jnp.add, xs)
+
+
+def mdot(a: jax.Array, b: jax.Array) -> jax.Array:
+    r"""``sum(a * b, -1)`` over a small, static last axis, unrolled: elementwise under
+    ``jax.vmap`` (``a @ b`` on batched tiny arrays becomes a batched GEMM call per op on
+    XLA:CPU, which dominated the batched rollout: ~50 of them per control step)."""
+    return vsum([a[..., i] * b[..., i] for i in range(a.shape[-1])])
+
+
+def matvec(mat: jax.Array, x: jax.Array) -> jax.Array:
+    r"""``mat @ x`` for ``mat (..., p, n)`` and ``x (..., n)``, unrolled over ``n``."""
+    return vsum([mat[..., :, i] * x[..., None, i] for i in range(mat.shape[-1])])
+
+
+def vecmat(x: jax.Array, mat: jax.Array) -> jax.Array:
+    r"""``x @ mat`` for ``x (..., p)`` and ``mat (..., p, n)``, unrolled over ``p``."""
+    return vsum([x[..., i, None] * mat[..., i, :] for i in range(mat.shape[-2])])
+
+
+def weighted_gram(w: jax.Array, u: jax.Array) -> jax.Array:
+    r"""``sum_l w_l u_l u_l^T`` for ``w (m,)`` and rows ``u (m, 3)``: a ``(3, 3)`` matrix,
+    unrolled over the cables (six distinct entries)."""
+    e = {}
+    for i in range(3):
+        for j in range(i, 3):
+            e[i, j] = e[j, i] = mdot(w, u[..., :, i] * u[..., :, j])
+    return jnp.stack([jnp.stack([e[i, j] for j in range(3)], axis=-1) for i in range(3)], axis=-2)
 
 
 def solve3(mat, rhs):

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from jaxcable.errors import InputError
 from jaxcable.limits.api import limits_kernel
 from jaxcable.model.robot import CableRobot
-from jaxcable.model.vectors import solve3
+from jaxcable.model.vectors import cross3, mdot, solve3
 
 __all__ = ["Connect", "moving_frame", "connect_lp", "connect_iterative", "live_indices"]
 
@@ -54,7 +54,7 @@ class Connect(NamedTuple):
 
 
 def _unit(x, fallback):
-    n2 = jnp.sum(x * x)
+    n2 = mdot(x, x)
     ok = n2 > 1e-30
     n = jnp.sqrt(jnp.where(ok, n2, 1.0))
     return jnp.where(ok, x / n, fallback), jnp.where(ok, n, 0.0)
@@ -63,13 +63,13 @@ def _unit(x, fallback):
 def moving_frame(r, v, sp):
     r"""``(x', y', z', v'_y)``: the frame of eqs. 8-9 and the unwanted speed ``v'_y >= 0``."""
     d, _ = _unit(sp - r, jnp.array([1.0, 0.0, 0.0], r.dtype))
-    vperp = v - jnp.dot(v, d) * d
+    vperp = v - mdot(v, d) * d
     # Any unit vector orthogonal to d when v is along d (v'_y = 0: nothing to brake).
     helper = jnp.where(jnp.abs(d[2]) < 0.9, jnp.array([0.0, 0.0, 1.0]), jnp.array([1.0, 0, 0]))
-    other = jnp.cross(helper.astype(r.dtype), d)
+    other = cross3(helper.astype(r.dtype), d)
     other, _ = _unit(other, jnp.array([0.0, 1.0, 0.0], r.dtype))
     y, vy = _unit(vperp, other)
-    return d, y, jnp.cross(d, y), vy
+    return d, y, cross3(d, y), vy
 
 
 def live_indices(m: int, broken) -> jax.Array:
@@ -88,7 +88,7 @@ def _live_data(robot: CableRobot, r, v, broken):
         )
     idx = live_indices(m, broken)
     vec = robot.anchors[idx] - r[None, :]
-    length = jnp.sqrt(jnp.sum(vec * vec, axis=1))
+    length = jnp.sqrt(mdot(vec, vec))
     u = vec / length[:, None]  # (3 live, 3): rows u_l (eq. 1)
     par = {
         f: getattr(robot, f)[idx]
@@ -96,7 +96,7 @@ def _live_data(robot: CableRobot, r, v, broken):
     }
     k = par["jm"] / par["rho"]
     uv = u @ v
-    udot_v = -(jnp.sum(v * v) - uv * uv) / length  # u'.v (eq. 13)
+    udot_v = -(mdot(v, v) - uv * uv) / length  # u'.v (eq. 13)
     kappa = k * udot_v + par["b"] / par["rho"] * uv  # c = -k u.r'' - kappa - rho tau (eq. 7)
     return idx, u, par, k, kappa
 

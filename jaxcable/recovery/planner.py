@@ -45,6 +45,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxcable.model.vectors import mdot
+
 __all__ = [
     "quintic",
     "quintic_eval",
@@ -154,10 +156,10 @@ def line_plan(r, v, sp, t, a0, *, replans=0, scenario=Scenario.FEASIBLE) -> Line
     r"""A new line from ``r`` to ``sp`` and its polynomial from the speed ``v . d`` with the
     initial acceleration ``a0`` (the limit at half distance; the caller evaluates it)."""
     vec = sp - r
-    n2 = jnp.sum(vec * vec)
+    n2 = mdot(vec, vec)
     length = jnp.sqrt(jnp.where(n2 > 0, n2, 1.0)) * (n2 > 0)
     d = jnp.where(n2 > 0, vec / jnp.where(length > 0, length, 1.0), jnp.array([1.0, 0, 0]))
-    v0 = jnp.dot(v, d)
+    v0 = mdot(v, d)
     T = jnp.maximum(bang_bang_time(length, v0, a0), 1e-3)
     zero = jnp.zeros((), r.dtype)
     coeffs = quintic(zero, v0, a0, length, T)
@@ -190,7 +192,7 @@ def line_plan_checked(
     ``BRAKE`` (the acceleration at its lower limit) with the paper's first law kept for
     reference."""
     vec = sp - r
-    dist = jnp.sqrt(jnp.maximum(jnp.sum(vec * vec), 1e-30))
+    dist = jnp.sqrt(jnp.maximum(mdot(vec, vec), 1e-30))
     d = vec / dist
     lo0, hi0 = limits_fn(r, d, v)
     _, a_mid = limits_fn(0.5 * (r + sp), d, v)
@@ -202,7 +204,7 @@ def line_plan_checked(
 
     base = line_plan(r, v, sp, t, clip(a0), replans=replans, scenario=scenario)
     a0s = jnp.stack([clip(a0), clip(0.5 * a0), clip(0.0 * a0), jnp.where(start_ok, lo0, 0.0)])
-    v0 = jnp.dot(v, base.d)
+    v0 = mdot(v, base.d)
     t_stop = jnp.where(v0 > 1e-6, 2 * base.length / jnp.where(v0 > 1e-6, v0, 1.0), base.T)
     t_hi = 3.0 * jnp.maximum(base.T, t_stop) + T_EXTRA
     Ts = base.T * (t_hi / base.T) ** (jnp.arange(candidates, dtype=r.dtype) / (candidates - 1))
@@ -274,12 +276,12 @@ def line_advance(state: LineState, r, v, t, sp, limits_fn, *, resolution, kp, kd
     Returns:
         :class:`LineStep`.
     """
-    s = jnp.dot(r - state.origin, state.d)
+    s = mdot(r - state.origin, state.d)
     s_q = jnp.where(
         resolution > 0, jnp.floor(s / jnp.where(resolution > 0, resolution, 1.0)) * resolution, s
     )
     lo, hi = limits_fn(r + (s_q - s) * state.d, state.d, v)
-    sv = jnp.dot(v, state.d)
+    sv = mdot(v, state.d)
     feasible = jnp.isfinite(lo) & jnp.isfinite(hi)
     lo_ = jnp.where(feasible, lo, 0.0)
     hi_ = jnp.where(feasible, hi, 0.0)

@@ -54,8 +54,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcable.model.kinematics import structure_matrix
+from jaxcable.model.kinematics import unit_vectors
 from jaxcable.model.robot import CableRobot
+from jaxcable.model.vectors import matvec, mdot, rmax, rsum, vecmat, weighted_gram
 from jaxcable.model.vectors import solve3 as _solve3
 
 __all__ = [
@@ -98,12 +99,10 @@ def rest_state(robot: CableRobot, r, v, l0=None) -> tuple[PlantState, jax.Array]
     ``l0`` the calibration lengths (``theta = 0`` at ``r`` unless ``l0`` is given)."""
     r = jnp.asarray(r)
     v = jnp.asarray(v)
-    vec = robot.anchors - r[None, :]
-    length = jnp.sqrt(jnp.sum(vec * vec, axis=1))
-    u = vec / length[:, None]
+    u, length = unit_vectors(robot.anchors, r)
     l0 = length if l0 is None else jnp.asarray(l0)
     theta = (length - l0) / robot.rho
-    omega = -(u @ v) / robot.rho  # eq. 12
+    omega = -matvec(u, v) / robot.rho  # eq. 12
     return PlantState(r=r, v=v, theta=theta, omega=omega), l0
 
 
@@ -123,16 +122,14 @@ class _Lcp(NamedTuple):
 
 def _lcp(robot, state, c, l0, alive, stab_omega) -> _Lcp:
     r, v = state.r, state.v
-    vec = robot.anchors - r[None, :]
-    length = jnp.sqrt(jnp.sum(vec * vec, axis=1))
-    u = vec / length[:, None]
-    ldot_geo = -(u @ v)
-    vperp2 = jnp.sum(v * v) - ldot_geo**2  # |(I - u u^T) v|^2
+    u, length = unit_vectors(robot.anchors, r)
+    ldot_geo = -matvec(u, v)
+    vperp2 = mdot(v, v) - ldot_geo**2  # |(I - u u^T) v|^2
     gap = length - l0 - robot.rho * state.theta
     gap_rate = ldot_geo - robot.rho * state.omega
     beta = -2.0 * stab_omega * gap_rate - stab_omega**2 * gap
     # g'' = -u.(S tau/m + g) + |v_perp|^2/l - rho (c - b omega + rho tau)/jm = q - A tau
-    q = -(u @ robot.gravity) + vperp2 / length
+    q = -matvec(u, robot.gravity) + vperp2 / length
     q = q - robot.rho * (c - robot.b * state.omega) / robot.jm
     b = q - beta
     return _Lcp(
@@ -140,7 +137,7 @@ def _lcp(robot, state, c, l0, alive, stab_omega) -> _Lcp:
         b=b,
         dinv=robot.jm / robot.rho**2,
         candidate=alive * (gap > -SLACK_TOL),
-        scale=1.0 + jnp.max(jnp.abs(b)),
+        scale=1.0 + rmax(jnp.abs(b)),
         mass=robot.mass,
     )
 
@@ -152,18 +149,16 @@ def _solve_set(p: _Lcp, taut: jax.Array) -> tuple[jax.Array, jax.Array]:
     Woodbury: ``(D_T + S_T^T S_T/m)^-1 = D_T^-1 - D_T^-1 S_T^T (m I + S_T D_T^-1 S_T^T)^-1 S_T
     D_T^-1`` (one 3 x 3 solve, by the adjugate)."""
     w = taut * p.dinv
-    mat = p.mass * jnp.eye(3, dtype=p.u.dtype) + jnp.einsum("m,mi,mj->ij", w, p.u, p.u)
-    inner = _solve3(mat, (w * p.b) @ p.u)
-    tau = w * (p.b - p.u @ inner)
-    y = p.u @ (tau @ p.u) / p.mass + tau / p.dinv - p.b
+    mat = p.mass * jnp.eye(3, dtype=p.u.dtype) + weighted_gram(w, p.u)
+    inner = _solve3(mat, vecmat(w * p.b, p.u))
+    tau = w * (p.b - matvec(p.u, inner))
+    y = matvec(p.u, vecmat(tau, p.u)) / p.mass + tau / p.dinv - p.b
     return tau, y
 
 
 def _violation(p: _Lcp, taut, tau, y) -> jax.Array:
     """Relative violation of the sign conditions (0 for the LCP's solution, to rounding)."""
-    viol = jnp.sum(jnp.maximum(-tau, 0.0)) + jnp.sum(
-        (1.0 - taut) * p.candidate * jnp.maximum(-y, 0.0)
-    )
+    viol = rsum(jnp.maximum(-tau, 0.0)) + rsum((1.0 - taut) * p.candidate * jnp.maximum(-y, 0.0))
     return viol / p.scale
 
 
@@ -215,7 +210,8 @@ def plant_tensions_exact(robot, state, c, l0, alive, stab_omega):
 def plant_accelerations(robot, state, c, tau):
     r"""Accelerations ``(r'', theta'')`` for torques ``c`` (zero for broken motors) and
     tensions ``tau`` (eqs. 5, 15)."""
-    rdd = structure_matrix(robot.anchors, state.r) @ tau / robot.mass + robot.gravity
+    u, _ = unit_vectors(robot.anchors, state.r)
+    rdd = vecmat(tau, u) / robot.mass + robot.gravity
     thdd = (-robot.b * state.omega + c + robot.rho * tau) / robot.jm
     return rdd, thdd
 

@@ -14,7 +14,16 @@ import numpy as np
 
 from jaxcable.errors import InputError
 
-__all__ = ["FailureCase", "Settings", "Trajectory", "Summary", "Phase", "PHASES"]
+__all__ = [
+    "FailureCase",
+    "Settings",
+    "Trajectory",
+    "Summary",
+    "Phase",
+    "PHASES",
+    "PLANNING",
+    "planning_settings",
+]
 
 
 class Phase(enum.IntEnum):
@@ -108,6 +117,9 @@ class Settings:
         stab_omega: constraint stabilisation of the plant [rad/s].
         connect: ``"lp"`` or ``"iterative"`` (static).
         limits_method: ``"exact"`` or ``"iterative"`` for the line's limits (static).
+        actuator: plan with the actuator dynamics (the torque rows of eq. 17) in the line's
+            limits and the connecting path (static; False: the paper's previous method, run on
+            the same plant with actuators). See :func:`planning_settings`.
         rate: control rate [Hz]; substeps: plant steps per control step; duration: [s]
             (static: they fix the number of steps).
         max_replans: bound on new polynomials on the line (static).
@@ -125,6 +137,7 @@ class Settings:
     stab_omega: jax.Array = 200.0
     connect: str = _static("lp")
     limits_method: str = _static("exact")
+    actuator: bool = _static(True)
     rate: float = _static(1000.0)
     substeps: int = _static(4)
     duration: float = _static(2.0)
@@ -139,6 +152,14 @@ class Settings:
             bad("connect", f"expected one of {CONNECT_METHODS}, got {self.connect!r}")
         if self.limits_method not in LIMITS_METHODS:
             bad("limits_method", f"expected one of {LIMITS_METHODS}, got {self.limits_method!r}")
+        if not isinstance(self.actuator, bool | np.bool_):
+            bad("actuator", f"expected True or False, got {self.actuator!r}")
+        if self.limits_method == "iterative" and not self.actuator:
+            bad(
+                "actuator",
+                "the iterative limits always include actuator dynamics",
+                fix="use actuator=True or limits_method='exact'",
+            )
         for name, lo in (("substeps", 1), ("max_replans", 0), ("angles", 2)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
@@ -166,13 +187,40 @@ class Settings:
     def steps(self) -> int:
         return int(round(self.duration * self.rate))
 
+    @property
+    def planning(self) -> str:
+        """The planning variant these settings are (:data:`PLANNING`), or ``"custom"``."""
+        for name, fields in PLANNING.items():
+            if all(getattr(self, k) == v for k, v in fields.items()):
+                return name
+        return "custom"
+
+
+#: The planning variants of a failure study: the straight line's limits and the connecting
+#: path with actuator dynamics (exact LPs), without them (the paper's previous method, run on
+#: the same plant with actuators), and the paper's real-time iterative methods (3.1.2, 3.2.2).
+PLANNING = {
+    "actuator": {"connect": "lp", "limits_method": "exact", "actuator": True},
+    "no_actuator": {"connect": "lp", "limits_method": "exact", "actuator": False},
+    "iterative": {"connect": "iterative", "limits_method": "iterative", "actuator": True},
+}
+
+
+def planning_settings(settings: Settings, planning: str) -> Settings:
+    """``settings`` with the static fields of the planning variant ``planning``."""
+    if planning not in PLANNING:
+        raise InputError(
+            f"planning: expected one of {list(PLANNING)}, got {planning!r}", field="planning"
+        )
+    return dataclasses.replace(settings, **PLANNING[planning])
+
 
 class Trajectory(NamedTuple):
     r"""Time series at the control rate (leading axis: steps). ``t`` [s]; ``r``, ``v`` true
     position and velocity (3,); ``r_est``; ``tau`` plant tensions (m,) [N] at the end of the
     control period; ``c`` applied torques (m,) [N m]; ``a_cmd`` (3,); ``phase``; ``lo``, ``hi``
     limits along the line (NaN outside the line phase); ``v_perp`` speed orthogonal to the
-    direction of the SP; ``taut`` (m,)."""
+    direction of the SP; ``taut`` (m,) bool."""
 
     t: jax.Array
     r: jax.Array
@@ -189,31 +237,72 @@ class Trajectory(NamedTuple):
 
 
 class Summary(NamedTuple):
-    r"""Scalars of a rollout (times in s, NaN if the event did not happen).
+    r"""The metrics of a rollout. They judge the **strategy** (connecting path and line), not
+    the hold controller that runs after it: the strategy ends when the line's law is over (or
+    when it stops off the SP with no new law left). Times in s, NaN where the event did not
+    happen; counts are control steps after the failure; tensions are the live cables' in the
+    plant after the failure.
 
-    ``reached_sp``: within 5 mm and 1 cm/s of the SP at the end. ``connecting_path_s``: from
-    the detection to the start of the line; ``recovery_time_s``: from the failure to the end of
-    the line (holding starts). Tensions: of the live cables after the failure, in the plant.
-    ``limits_violated``: a live plant tension left ``[tau_min - 0.5, tau_max + 0.5]`` N after
-    the failure, a commanded torque had to be saturated, the line crossed points with no
-    admissible acceleration, or the connecting-path constraints could not be met. The counts
-    say which (control steps); ``tension_clipped_steps`` counts commanded tensions clipped to
-    their bounds (feedback terms asking slightly more than the cables give), not a
-    violation."""
+    Outcome:
+        reached_sp: at the end of the strategy, within 5 mm and 1 cm/s of the SP.
+        clean: reached_sp, nothing violated (``limits_violated`` False) and no connecting-path
+            timeout: **a clean recovery**.
+        final_position_error_m, final_speed_m_s: at the end of the strategy.
+        recovery_time_s: from the failure to the first time after which the end effector stays
+            within 5 mm and 1 cm/s of the SP to the end of the run (NaN if not reached_sp).
+        strategy_time_s: from the failure to the end of the strategy (the law's clock).
+        connecting_path_s: from the detection to the start of the line.
+        hold_position_error_m, hold_speed_m_s: at the end of the run, after the hold (the
+            hold's quality, reported apart from the strategy's).
+
+    Limits (a limit a command hit is counted and sized, never clipped out of sight):
+        min_live_tension_N, max_live_tension_N: plant tensions (outside re-tightening windows).
+        max_torque_demand_Nm: the largest |torque| a live motor was asked for, before the clip.
+        torque_excess_Nm: the largest amount by which a demand exceeded ``[c_min, c_max]``.
+        torque_saturated_steps: steps with a demand beyond the limits (clipped).
+        tension_clipped_steps, tension_shortfall_N: steps with commanded tensions clipped to
+            their bounds, and the largest force [N] the clipped tensions then missed.
+        plant_tension_violations: steps with a live plant tension outside the bounds by more
+            than 0.5 N, outside the windows after re-tightenings.
+        retightenings, retightening_peak_N: slack live cables snapping taut again, and the
+            largest tension in the 20 ms after one (the constraint stabilisation's artefact).
+        connect_failed_steps: connecting-path steps whose constraints could not be met.
+        connect_timeout: the connecting path ran out of time (``max_connect_s``).
+        line_infeasible_steps: line steps at points with no admissible acceleration.
+        planner_clipped_steps: line steps whose law asked for more than the limits (clipped).
+        replan_exhausted: the end effector stopped off the SP with no new law left.
+        lcp_residual: the largest relative violation of the plant's LCP conditions.
+        limits_violated: torque saturated, a tension shortfall above 0.5 N, a plant tension
+            violation, an infeasible line step, or a failed connecting-path step.
+        scenario: the worst scenario met on the line
+            (:class:`~jaxcable.recovery.planner.Scenario`); replans: new laws after the first.
+    """
 
     reached_sp: jax.Array
+    clean: jax.Array
     final_position_error_m: jax.Array
     final_speed_m_s: jax.Array
-    connecting_path_s: jax.Array
     recovery_time_s: jax.Array
+    strategy_time_s: jax.Array
+    connecting_path_s: jax.Array
+    hold_position_error_m: jax.Array
+    hold_speed_m_s: jax.Array
     min_live_tension_N: jax.Array
     max_live_tension_N: jax.Array
-    max_abs_torque_Nm: jax.Array
+    max_torque_demand_Nm: jax.Array
+    torque_excess_Nm: jax.Array
     limits_violated: jax.Array
     tension_clipped_steps: jax.Array
+    tension_shortfall_N: jax.Array
     torque_saturated_steps: jax.Array
     plant_tension_violations: jax.Array
+    retightenings: jax.Array
+    retightening_peak_N: jax.Array
     connect_failed_steps: jax.Array
+    connect_timeout: jax.Array
     line_infeasible_steps: jax.Array
+    planner_clipped_steps: jax.Array
+    replan_exhausted: jax.Array
+    lcp_residual: jax.Array
     scenario: jax.Array
     replans: jax.Array
