@@ -10,11 +10,13 @@ The package reads as the pipeline, one layer per subpackage, imports running one
 :mod:`~jaxcable.io` (files in, stores out) -> :mod:`~jaxcable.report` (plots, paper
 comparisons, figures) -> :mod:`jaxcable.cli`.
 
-Public API (this namespace): the robot model (:func:`paper_robot`, :func:`make_robot`,
-:class:`CableRobot`, :func:`load_robot`, :mod:`kinematics`), the acceleration limits
-(:func:`accel_limits`, :func:`limits_kernel`, :class:`Limits`), sweeps (:func:`load_sweep`,
-:class:`SweepSpec`), the recovery (:func:`simulate`, :class:`FailureCase`, :class:`Settings`,
-:func:`load_case`) and the errors (:class:`JaxcableError` and its subclasses).
+Public API (this namespace, loaded on first use): the robot model (:func:`paper_robot`,
+:func:`make_robot`, :class:`CableRobot`, :func:`load_robot`, :mod:`kinematics`), the
+acceleration limits (:func:`accel_limits`, :func:`limits_kernel`, :class:`Limits`), sweeps
+(:func:`load_sweep`, :class:`SweepSpec`), the recovery (:func:`simulate`,
+:func:`simulate_batch`, :class:`FailureCase`, :class:`Settings`, :func:`load_case`), failure
+studies (:func:`load_study`, :class:`StudySpec`) and the errors (:class:`JaxcableError` and
+its subclasses).
 
 **Jit policy.** Every computing function of this namespace is jitted itself
 (:func:`accel_limits`, :func:`limits_kernel`, :func:`simulate`): call it directly; calling it
@@ -29,46 +31,53 @@ Import never changes JAX's global configuration: enable float64 yourself
 (``jax.config.update("jax_enable_x64", True)``) for analysis; the library also runs in float32.
 """
 
-from jaxcable._version import __version__
-from jaxcable.errors import (
-    ConfigError,
-    InputError,
-    JaxcableError,
-    PlotError,
-    StoreError,
-    UnknownFieldError,
-)
-from jaxcable.io.case_file import CaseFile, load_case
-from jaxcable.io.robot_file import load_robot
-from jaxcable.io.sweep_file import SweepFile, load_sweep
-from jaxcable.limits import Limits, accel_limits, limits_kernel
-from jaxcable.maps.spec import SweepSpec
-from jaxcable.model import CableRobot, kinematics, make_robot, paper_robot
-from jaxcable.recovery import FailureCase, Phase, Settings, simulate
+import importlib
 
-__all__ = [
-    "CableRobot",
-    "CaseFile",
-    "ConfigError",
-    "FailureCase",
-    "InputError",
-    "JaxcableError",
-    "Limits",
-    "Phase",
-    "PlotError",
-    "Settings",
-    "StoreError",
-    "SweepFile",
-    "SweepSpec",
-    "UnknownFieldError",
-    "__version__",
-    "accel_limits",
-    "kinematics",
-    "limits_kernel",
-    "load_case",
-    "load_robot",
-    "load_sweep",
-    "make_robot",
-    "paper_robot",
-    "simulate",
-]
+from jaxcable._version import __version__ as __version__
+
+# The public names and where they live. Loaded on first use (PEP 562): ``import jaxcable``
+# does not import JAX, so that the command line can install its signal handlers and configure
+# JAX (float64, the compilation cache, host devices) before JAX starts.
+_PUBLIC = {
+    "CableRobot": "jaxcable.model",
+    "make_robot": "jaxcable.model",
+    "paper_robot": "jaxcable.model",
+    "kinematics": "jaxcable.model",
+    "Limits": "jaxcable.limits",
+    "accel_limits": "jaxcable.limits",
+    "limits_kernel": "jaxcable.limits",
+    "SweepSpec": "jaxcable.maps.spec",
+    "FailureCase": "jaxcable.recovery",
+    "Phase": "jaxcable.recovery",
+    "Settings": "jaxcable.recovery",
+    "simulate": "jaxcable.recovery",
+    "simulate_batch": "jaxcable.recovery",
+    "StudySpec": "jaxcable.studies",
+    "CaseFile": "jaxcable.io",
+    "StudyFile": "jaxcable.io",
+    "SweepFile": "jaxcable.io",
+    "load_case": "jaxcable.io",
+    "load_robot": "jaxcable.io",
+    "load_study": "jaxcable.io",
+    "load_sweep": "jaxcable.io",
+    "ConfigError": "jaxcable.errors",
+    "InputError": "jaxcable.errors",
+    "JaxcableError": "jaxcable.errors",
+    "PlotError": "jaxcable.errors",
+    "StoreError": "jaxcable.errors",
+    "UnknownFieldError": "jaxcable.errors",
+}
+
+__all__ = sorted([*_PUBLIC, "__version__"])
+
+
+def __getattr__(name: str):
+    if name in _PUBLIC:
+        value = getattr(importlib.import_module(_PUBLIC[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'jaxcable' has no attribute {name!r}")
+
+
+def __dir__():
+    return __all__

@@ -28,7 +28,7 @@ __all__ = ["masked_map", "default_block"]
 #: batch whose failures share one time) takes few blocks, small enough that a step with one
 #: event wastes little. Measured on the batch rollout (1024 samples, XLA:CPU): 64 ran as fast as
 #: blocks of 8 and 64 compiled side by side, at a third of the compile time.
-BLOCK = 64
+BLOCK = 8
 
 
 def default_block(batch: int) -> int:

@@ -1,35 +1,82 @@
-r"""The ``jaxcable`` command line (the edge: it reads files and sets float64).
+r"""The ``jaxcable`` command line: argparse, exit codes and the command line's wording only.
 
-Subcommands:
+Subcommands (``jaxcable COMMAND --help`` for each):
 
-* ``jaxcable limits``: acceleration limits along a straight line towards a safe pose, with and
-  without actuator dynamics and by the paper's iterative method, printed as a table.
-* ``jaxcable sweep CONFIG --out STORE``: a sweep file (``docs/sweeps.md``) into a resumable
-  Zarr store, chunk by chunk with a progress bar.
-* ``jaxcable plot STORE --out FILE.png``: heat maps (Figs. 5-6) or lines (Fig. 7) of a store.
-* ``jaxcable simulate CASE``: the recovery strategy end to end for a failure case (summary,
-  time series).
-* ``jaxcable figures``: regenerate ``figures/*.png`` and the README's paper comparison.
+* ``limits``: acceleration limits along a straight line towards a safe pose (a table).
+* ``sweep CONFIG --out STORE``: a sweep file into a resumable Zarr store.
+* ``study STUDY --out STORE``: a failure study (many failure states, the planning variants)
+  into a resumable Zarr store.
+* ``simulate CASE``: the recovery end to end for one failure case (summary, time series).
+* ``plot STORE --out FILE``: a sweep, study or rollout store drawn into an image.
+* ``figures``: regenerate ``figures/*.png`` and the README's paper comparisons.
+* ``info``: versions, JAX backend and devices, float64, the compilation cache.
+* ``example [NAME]``: list the shipped example files, or copy one (and its robot).
 
-User-facing cable numbers are 1-based as in the paper ("cable 3"); the library is 0-based.
+Exit codes: 0 done; 2 a user error (one ``jaxcable: error:`` line naming the file or flag, the
+field and the fix; nothing computed, nothing written); 3 ``simulate``: the strategy did not
+reach the safe pose; 130 interrupted (Ctrl-C or SIGTERM; a store keeps its finished chunks and
+the same command resumes it). Anything else is a bug: it shows its traceback (please report it
+with ``jaxcable info``).
+
+At start-up the command line (not the library) configures JAX: float64; the persistent
+compilation cache in ``$JAXCABLE_CACHE_DIR`` (default ``~/.cache/jaxcable/xla``; ``--no-cache``
+or ``JAXCABLE_NO_CACHE=1`` turn it off); and on a CPU-only machine one JAX device per core
+(``XLA_FLAGS=--xla_force_host_platform_device_count``, unless set), so that batches shard over
+every core. User-facing cable numbers are 1-based as in the paper ("cable 3").
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import signal
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
-from jaxcable.errors import JaxcableError
+from jaxcable.errors import ConfigError, JaxcableError
 
 PAPER_SP = (0.55, 0.6, 0.3)
 PAPER_FAILURE_POINT = (1.85, 0.55, 0.3)
+EXIT_USER_ERROR = 2
+#: ``simulate``: the strategy ended off the safe pose (5 mm, 1 cm/s).
+EXIT_NOT_REACHED = 3
+EXIT_INTERRUPTED = 130
+
+#: What to say when interrupted (set once a command has something to resume).
+_RESUME: dict[str, str | None] = {"hint": None}
+_IMAGE_TYPES = ("png", "pdf", "svg", "jpg", "jpeg", "eps", "ps", "tif", "tiff", "webp")
+
+
+def _on_signal(signum, frame):
+    """Ctrl-C and SIGTERM leave at once, whatever runs: raising ``KeyboardInterrupt`` instead
+    would surface inside an extension's initialisation as an ``ImportError`` (Ctrl-C while JAX
+    imports) or unwind through code that holds XLA buffers. Leaving mid-write is safe: a chunk
+    is recorded as done only after its data is written."""
+    _exit_interrupted()
+
+
+def _exit_interrupted() -> None:
+    r"""Say what happened and leave at once: ``os._exit`` skips the interpreter's teardown, so
+    no XLA thread still running a dispatched chunk can crash the exit (the segfaults of 0.1),
+    and a store keeps every chunk recorded as done (the one in flight is computed again)."""
+    hint = _RESUME["hint"]
+    msg = "jaxcable: interrupted" + (f"; {hint}" if hint else "; nothing was written")
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()
+    with contextlib.suppress(Exception):
+        print(msg, file=sys.stderr, flush=True)
+    os._exit(EXIT_INTERRUPTED)
 
 
 def _version() -> str:
     from jaxcable._version import __version__
 
     return __version__
+
+
+# --------------------------------------------------------------------------- parser
 
 
 def _add_set(parser: argparse.ArgumentParser, kind: str, example: str) -> None:
@@ -43,16 +90,52 @@ def _add_set(parser: argparse.ArgumentParser, kind: str, example: str) -> None:
     )
 
 
+def _add_progress(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "--progress",
+        dest="progress",
+        action="store_const",
+        const=True,
+        default=None,
+        help="show progress (default: only on a terminal)",
+    )
+    group.add_argument(
+        "--no-progress",
+        dest="progress",
+        action="store_const",
+        const=False,
+        help="no progress output",
+    )
+
+
+def _add_out(parser, what: str) -> None:
+    parser.add_argument("--out", required=True, metavar="STORE", help=f"output Zarr store ({what})")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace a jaxcable store of another result (never any other file or folder)",
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="do not use JAX's persistent compilation cache (also: JAXCABLE_NO_CACHE=1)",
+    )
     parser = argparse.ArgumentParser(
         prog="jaxcable",
         description="Differentiable batch analysis of cable robots after a cable failure.",
+        epilog="Exit codes: 0 done, 2 user error, 3 simulate: SP not reached, 130 interrupted.",
     )
     parser.add_argument("--version", action="version", version=f"jaxcable {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     lim = sub.add_parser(
         "limits",
+        parents=[common],
         help="acceleration limits along a line towards the safe pose (table)",
         description=(
             "Acceleration limits (eqs. 20-22 with the torque rows of eq. 17) at points on the "
@@ -73,21 +156,20 @@ def _parser() -> argparse.ArgumentParser:
         "--start", type=float, nargs=3, default=PAPER_FAILURE_POINT, metavar=("X", "Y", "Z")
     )
     lim.add_argument("--points", type=int, default=7, help="points on the line (default 7)")
-    lim.add_argument(
-        "--speed", type=float, default=0.0, help="speed towards the SP [m/s] (default 0)"
-    )
+    lim.add_argument("--speed", type=float, default=0.0, help="speed towards the SP [m/s]")
 
     sw = sub.add_parser(
         "sweep",
+        parents=[common],
         help="evaluate a sweep file into a resumable Zarr store",
         description=(
             "Evaluate the acceleration limits of a sweep file (docs/sweeps.md) into an xarray "
             "Zarr store, chunk by chunk. Interrupted, the same command resumes at the first "
-            "missing chunk; a store of a different sweep is never overwritten silently."
+            "missing chunk; only a jaxcable store is ever replaced (--overwrite)."
         ),
     )
     sw.add_argument("config", metavar="CONFIG", help="sweep TOML file (see sweeps/)")
-    sw.add_argument("--out", required=True, metavar="STORE", help="output Zarr store (directory)")
+    _add_out(sw, "directory")
     _add_set(sw, "sweep", "grid.x.num=2401")
     sw.add_argument(
         "--chunk-items",
@@ -96,25 +178,63 @@ def _parser() -> argparse.ArgumentParser:
         metavar="N",
         help="limit pairs per chunk (bounds memory; default from the file or 1048576)",
     )
-    sw.add_argument("--overwrite", action="store_true", help="replace a store of another sweep")
-    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_progress(sw)
+
+    st = sub.add_parser(
+        "study",
+        parents=[common],
+        help="roll out a failure study into a resumable Zarr store",
+        description=(
+            "Roll out the recovery for every failure state of a study file (docs/studies.md) "
+            "and every planning variant into an xarray Zarr store of metrics, chunk by chunk "
+            "(progress in rollouts/s). Interrupted, the same command resumes."
+        ),
+    )
+    st.add_argument(
+        "config", metavar="STUDY", help="study TOML file (e.g. sweeps/failure_study.toml)"
+    )
+    _add_out(st, "directory")
+    _add_set(st, "study", "safe_pose.position=[0.6,0.6,0.3]")
+    st.add_argument(
+        "--chunk-states",
+        type=int,
+        default=None,
+        metavar="N",
+        help="failure states per chunk (default from the file or 2048)",
+    )
+    st.add_argument(
+        "--keep-trajectories",
+        default="",
+        metavar="I,J,...",
+        help="also store the time series of these states (indices), decimated (--decimate)",
+    )
+    st.add_argument(
+        "--decimate",
+        type=int,
+        default=10,
+        metavar="K",
+        help="keep every K-th control step of those time series (default 10)",
+    )
+    _add_progress(st)
 
     pl = sub.add_parser(
         "plot",
-        help="draw a sweep store (maps or lines) into an image",
+        parents=[common],
+        help="draw a sweep, study or rollout store into an image",
         description=(
-            "Heat maps in the style of Figs. 5-6 (grid sweeps) or lines in the style of Fig. 7 "
-            "(lines sweeps). Dimensions other than x, y (or direction, distance) and actuator "
+            "Sweeps: heat maps (Figs. 5-6) or lines (Fig. 7); studies: the outcome summary, or "
+            "maps of the clean share or the recovery time over the failure position; rollouts "
+            "(simulate --out): the panels of Figs. 9, 11-13. Dimensions other than those drawn "
             "need one value each: --sel NAME=VALUE (nearest coordinate)."
         ),
     )
-    pl.add_argument("store", metavar="STORE", help="Zarr store written by `jaxcable sweep`")
+    pl.add_argument("store", metavar="STORE", help="a Zarr store written by jaxcable")
     pl.add_argument("--out", required=True, metavar="FILE", help="image file (.png, .pdf, .svg)")
     pl.add_argument(
         "--var",
-        default="a_max",
-        choices=("a_max", "a_min", "both"),
-        help="maps: which limit to draw (default a_max, Fig. 5; a_min is Fig. 6)",
+        default=None,
+        help="sweeps: a_max (Fig. 5, default), a_min (Fig. 6) or both; studies: summary "
+        "(default), clean or recovery_time",
     )
     pl.add_argument(
         "--sel",
@@ -127,11 +247,12 @@ def _parser() -> argparse.ArgumentParser:
 
     sm = sub.add_parser(
         "simulate",
+        parents=[common],
         help="simulate the recovery after a cable failure (summary, time series)",
         description=(
             "Closed-loop simulation of robot, actuators and recovery strategy for a failure "
             "case file (docs/recovery.md): nominal motion, failure, connecting path, straight "
-            "line to the safe pose, hold."
+            "line to the safe pose, hold. Exits 3 if the strategy did not reach the safe pose."
         ),
     )
     sm.add_argument(
@@ -140,18 +261,28 @@ def _parser() -> argparse.ArgumentParser:
     sm.add_argument("--out", metavar="STORE", help="write the time series (xarray Zarr store)")
     sm.add_argument("--summary-json", action="store_true", help="print the summary as one JSON")
     _add_set(sm, "case", "robot.c_min=-1.4")
-    sm.add_argument("--overwrite", action="store_true", help="replace an existing --out store")
+    sm.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace a jaxcable store at --out (never any other file or folder)",
+    )
+    _add_progress(sm)
 
     fg = sub.add_parser(
         "figures",
-        help="regenerate figures/*.png and the README's paper comparison",
+        parents=[common],
+        help="regenerate figures/*.png and the README's paper comparisons",
         description=(
-            "Run sweeps/fig5_fig6.toml, sweeps/fig7.toml and sweeps/fig5_margin.toml, draw "
-            "figures/fig5_max_accel.png, fig6_min_accel.png and fig7_lines.png, and rewrite "
-            "the paper-comparison block of README.md from the stores."
+            "Run the shipped sweeps and cases, draw figures/fig5..fig15, and rewrite the "
+            "generated comparison blocks of README.md from the results."
         ),
     )
-    fg.add_argument("--sweeps", default="sweeps", metavar="DIR", help="sweep files (sweeps/)")
+    fg.add_argument(
+        "--sweeps",
+        default=None,
+        metavar="DIR",
+        help="the example files (default: ./sweeps, else the ones installed with jaxcable)",
+    )
     fg.add_argument("--out-dir", default="figures", metavar="DIR", help="figures (figures/)")
     fg.add_argument(
         "--work",
@@ -163,173 +294,154 @@ def _parser() -> argparse.ArgumentParser:
         "--readme",
         default="README.md",
         metavar="FILE",
-        help="README whose paper-comparison block is rewritten ('' to skip)",
+        help="README whose generated blocks are rewritten ('' to skip; skipped if absent)",
     )
+    fg.add_argument(
+        "--study",
+        default=None,
+        metavar="STORE",
+        help="a finished store of sweeps/failure_study.toml for the failure-study block "
+        "(default: compute it, a few minutes; '' to skip the block)",
+    )
+    _add_progress(fg)
+
+    sub.add_parser(
+        "info",
+        parents=[common],
+        help="versions, JAX backend and devices, float64, cache",
+        description="Print what a bug report needs: versions, backend, devices, settings.",
+    )
+    ex = sub.add_parser(
+        "example",
+        help="list the shipped example files, or copy one",
+        description=(
+            "Without NAME: list the example sweep, case, study and robot files shipped with "
+            "jaxcable. With NAME: copy it (and the robot files it uses) into --out."
+        ),
+    )
+    ex.add_argument("name", nargs="?", metavar="NAME", help="an example (e.g. paper_case)")
+    ex.add_argument("--out", default=".", metavar="DIR", help="where to copy it (default .)")
     return parser
 
 
-def _x64() -> None:
+# --------------------------------------------------------------------------- configuration
+
+
+def cache_dir() -> Path | None:
+    """The CLI's persistent compilation cache folder, or None when turned off."""
+    if os.environ.get("JAXCABLE_NO_CACHE", "").strip() not in ("", "0"):
+        return None
+    if os.environ.get("JAXCABLE_CACHE_DIR"):
+        return Path(os.environ["JAXCABLE_CACHE_DIR"]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or (Path.home() / ".cache")
+    return Path(base) / "jaxcable" / "xla"
+
+
+def _configure(args: argparse.Namespace) -> None:
+    r"""Configure JAX for the command line (module docstring), before JAX starts if it has
+    not started yet (the host device count can only be set then)."""
+    if "jax" not in sys.modules and not os.environ.get("JAX_PLATFORMS", "").startswith(
+        ("gpu", "cuda")
+    ):
+        flags = os.environ.get("XLA_FLAGS", "")
+        if "xla_force_host_platform_device_count" not in flags:
+            n = max(1, min(os.cpu_count() or 1, 8))
+            os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
     import jax
 
     jax.config.update("jax_enable_x64", True)
-
-
-def _sweep(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    _x64()  # before the robot is built: its leaves take the default float dtype
-    import jax
-
-    from jaxcable.io.sweep_file import load_sweep
-
-    loaded = load_sweep(args.config, args.overrides)  # errors before any work
-    spec, chunk_items = loaded.spec, loaded.chunk_items
-    if args.chunk_items is not None:
-        if args.chunk_items < 1:
-            parser.error(f"--chunk-items: expected a positive integer, got {args.chunk_items}")
-        chunk_items = args.chunk_items
-
-    from jaxcable.io.store import run_sweep
-    from jaxcable.maps.engine import plan
-
-    layout = plan(spec, chunk_items)
-    devices = jax.local_devices()
-    dims = dict(zip(spec.dims, spec.shape, strict=True))
-    print(
-        f"{spec.name}: {layout.n_items:,} limit pairs, dims {dims}, "
-        f"{layout.n_chunks} chunk(s), {len(devices)} {devices[0].platform} device(s)",
-        file=sys.stderr,
-    )
-    try:
-        rep = run_sweep(
-            spec,
-            args.out,
-            chunk_items=chunk_items,
-            overwrite=args.overwrite,
-            progress=not args.no_progress,
-        )
-    except KeyboardInterrupt:
-        print(
-            f"jaxcable: interrupted; completed chunks are kept in {args.out}. Run the same "
-            "command again to resume.",
-            file=sys.stderr,
-        )
-        return 130
-    if rep.computed == 0:
-        print(f"{args.out}: already complete ({rep.n_chunks} chunks); nothing to do")
-    else:
-        resumed = f", {rep.skipped} already present (resumed)" if rep.skipped else ""
-        print(
-            f"{args.out}: computed {rep.computed} chunk(s){resumed}: {rep.items:,} limit pairs "
-            f"in {rep.seconds:.2f} s ({rep.rate:,.0f} pairs/s, compilation and writing included)"
-        )
-    return 0
-
-
-def _pairs(items: list[str], flag: str, parser) -> dict:
-    out = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or not name:
-            parser.error(f"{flag} {item!r}: expected NAME=VALUE")
-        if value.lower() in ("true", "false"):
-            out[name] = value.lower() == "true"
-            continue
+    folder = None if getattr(args, "no_cache", False) else cache_dir()
+    if folder is not None and jax.config.jax_compilation_cache_dir in (None, ""):
         try:
-            out[name] = float(value)
-        except ValueError:
-            parser.error(f"{flag} {item!r}: VALUE must be a number or true/false")
-    return out
+            folder.mkdir(parents=True, exist_ok=True)
+            writable = os.access(folder, os.W_OK)
+        except OSError:
+            writable = False
+        if writable:
+            jax.config.update("jax_compilation_cache_dir", str(folder))
+            # Cache every program that takes noticeable time to compile (the rollout: ~10 s).
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        else:
+            print(
+                f"jaxcable: note: cannot write the cache folder {folder}; compiling without "
+                "a cache (set JAXCABLE_CACHE_DIR)",
+                file=sys.stderr,
+            )
 
 
-def _plot(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from pathlib import Path
-
-    from jaxcable.io.store import open_sweep
-    from jaxcable.report.plots import plot_dataset
-
-    sel = _pairs(args.sel, "--sel", parser)
-    ds = open_sweep(args.store)
-    fig = plot_dataset(ds, args.var, sel=sel)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=args.dpi)
-    print(f"{args.out}: drawn from {args.store}")
-    return 0
+def _progress(args) -> bool:
+    if getattr(args, "progress", None) is not None:
+        return bool(args.progress)
+    return sys.stderr.isatty()
 
 
-def _simulate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    import json
-    import shutil
-    import time
-    from pathlib import Path
+@contextlib.contextmanager
+def _reading(what: str):
+    """Turn the ValueErrors and TypeErrors of user input into one-line errors (anything
+    raised while files and flags are read is about them; later ones are bugs)."""
+    try:
+        yield
+    except JaxcableError:
+        raise
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f"{what}: {err}") from None
 
-    _x64()
-    import jax
 
-    from jaxcable.errors import StoreError
-    from jaxcable.io.case_file import load_case
-    from jaxcable.recovery.dataset import summary_dict, trajectory_dataset
-    from jaxcable.recovery.rollout import simulate
+def _check_image_path(path: str) -> None:
+    from jaxcable.errors import InputError
 
-    loaded = load_case(args.config, args.overrides)
-    robot, case, settings, info = loaded.robot, loaded.case, loaded.settings, loaded.info
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not args.overwrite:
-        raise StoreError(f"{out}: exists", cli_fix="choose another --out or pass --overwrite")
-    t0 = time.perf_counter()
-    traj, summary = simulate(robot, case, settings)
-    summary = jax.block_until_ready(summary)
-    seconds = time.perf_counter() - t0
-    result = summary_dict(summary)
-    if args.summary_json:
-        print(json.dumps(result))
-    else:
-        print(
-            f"{info['name']}: cable {info['broken_cable']} fails at {float(case.t_fail):g} s; "
-            f"safe pose {[round(float(x), 4) for x in case.sp]} m ({info['sp_source']}); "
-            f"{settings.steps} control steps in {seconds:.2f} s "
-            "(compilation included)"
+    out = Path(path)
+    ext = out.suffix.lower().lstrip(".")
+    if ext not in _IMAGE_TYPES:
+        raise InputError(
+            f"--out {path}: unknown image type {out.suffix or '(none)'!r}",
+            cli_fix=f"use one of {', '.join('.' + e for e in _IMAGE_TYPES[:4])}, ...",
         )
-        width = max(len(k) for k in result)
-        for key, value in result.items():
-            print(f"  {key:<{width}}  {value}")
-    if out is not None:
-        if out.exists():
-            shutil.rmtree(out)
-        trajectory_dataset(robot, traj, summary, info).to_zarr(out, mode="w", consolidated=False)
-        print(f"{out}: time series written", file=sys.stderr)
-    return 0
+    if out.is_dir():
+        raise InputError(f"--out {path}: is a folder", cli_fix="give a file name, e.g. map.png")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"--out {path}: {parent} is a file, not a folder")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise InputError(f"--out {path}: cannot write in {parent} (permission denied)")
+            break
 
 
-def _figures(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    _x64()
-    from jaxcable.report.figures import make_figures
-
-    block, recovery = make_figures(
-        args.sweeps, args.out_dir, work=args.work, readme=args.readme or None
-    )
-    print(block)
-    print(recovery)
-    return 0
+# --------------------------------------------------------------------------- commands
 
 
 def _limits(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    _x64()
     import numpy as np
 
+    from jaxcable.errors import InputError
     from jaxcable.io.robot_file import load_robot
     from jaxcable.limits import accel_limits
     from jaxcable.model import paper_robot
+    from jaxcable.model.robot import check_in_frame
 
     robot = load_robot(args.robot) if args.robot else paper_robot()
     m = robot.n_cables
     if not 0 <= args.broken <= m:
         parser.error(f"--broken: expected 0 (intact) or a cable number 1..{m}, got {args.broken}")
+    if args.broken and m - 1 < 3:
+        parser.error(
+            f"--broken: this robot has {m} cables; with one broken fewer than 3 are "
+            "left, and the limits need 3 (use --broken 0)"
+        )
     if args.points < 2:
         parser.error(f"--points: expected at least 2, got {args.points}")
-    broken = None if args.broken == 0 else args.broken - 1
-    sp = np.asarray(args.sp)
-    start = np.asarray(args.start)
+    if not np.isfinite(args.speed):
+        parser.error(f"--speed: expected a finite speed [m/s], got {args.speed}")
+    sp, start = np.asarray(args.sp), np.asarray(args.start)
+    for flag, p, what in (("--sp", sp, "the safe pose"), ("--start", start, "the start")):
+        try:
+            check_in_frame(robot, p, flag, what)
+        except InputError as err:
+            parser.error(err.cli_message())
     if np.allclose(sp, start):
         parser.error("--start and --sp coincide: the direction towards the SP is undefined")
+    broken = None if args.broken == 0 else args.broken - 1
     s = np.linspace(0.0, 1.0, args.points)[:, None]
     r = start + s * (sp - start)
     r[-1] = sp  # exactly the SP
@@ -339,7 +451,6 @@ def _limits(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     exact = accel_limits(robot, r, d, v, broken=broken, actuator=True)
     iterative = accel_limits(robot, r, d, v, broken=broken, method="iterative")
     dist = np.linalg.norm(r - sp, axis=1)
-
     label = "intact robot" if broken is None else f"cable {args.broken} broken"
     print(
         f"Acceleration limits towards SP = ({sp[0]:.3f}, {sp[1]:.3f}, {sp[2]:.3f}) m, {label}, "
@@ -369,27 +480,344 @@ def _limits(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = _parser()
-    args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help()
-        return 0
-    commands = {
-        "limits": _limits,
-        "sweep": _sweep,
-        "plot": _plot,
-        "figures": _figures,
-        "simulate": _simulate,
-    }
+def _positive(parser, flag: str, value) -> None:
+    if value is not None and value < 1:
+        parser.error(f"{flag}: expected a positive integer, got {value}")
+
+
+def _sweep(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import jax
+
+    from jaxcable.io.store import check_output, run_sweep
+    from jaxcable.io.sweep_file import load_sweep
+    from jaxcable.maps.engine import plan
+
+    _positive(parser, "--chunk-items", args.chunk_items)
+    with _reading(args.config):
+        loaded = load_sweep(args.config, args.overrides)  # errors before any work
+    spec, chunk_items = loaded.spec, args.chunk_items or loaded.chunk_items
+    check_output(args.out, overwrite=args.overwrite, expect="jaxcable-sweep/1")
+    layout = plan(spec, chunk_items)
+    devices = jax.local_devices()
+    dims = dict(zip(spec.dims, spec.shape, strict=True))
+    print(
+        f"{spec.name}: {layout.n_items:,} limit pairs, dims {dims}, {layout.n_chunks} chunk(s), "
+        f"{len(devices)} {devices[0].platform} device(s)",
+        file=sys.stderr,
+    )
+    _RESUME["hint"] = f"finished chunks are kept in {args.out}; run the same command to resume"
+    rep = run_sweep(
+        spec,
+        args.out,
+        chunk_items=chunk_items,
+        overwrite=args.overwrite,
+        progress=_progress(args),
+    )
+    _report(args.out, rep, "limit pairs", "pairs/s")
+    return 0
+
+
+def _report(out, rep, items: str, rate: str) -> None:
+    if rep.computed == 0:
+        print(f"{out}: already complete ({rep.n_chunks} chunks); nothing to do")
+        return
+    resumed = f", {rep.skipped} already present (resumed)" if rep.skipped else ""
+    repaired = f", {rep.repaired} recorded as done but missing (recomputed)" if rep.repaired else ""
+    print(
+        f"{out}: computed {rep.computed} chunk(s){resumed}{repaired}: {rep.items:,} {items} in "
+        f"{rep.seconds:.2f} s ({rep.rate:,.0f} {rate}, compilation and writing included)"
+    )
+
+
+def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import jax
+
+    from jaxcable.io.store import check_output, run_study
+    from jaxcable.io.study_file import load_study
+    from jaxcable.studies.engine import study_layout
+
+    _positive(parser, "--chunk-states", args.chunk_states)
+    _positive(parser, "--decimate", args.decimate)
+    with _reading(args.config):
+        loaded = load_study(args.config, args.overrides)
+    spec = loaded.spec
+    keep = _indices(parser, args.keep_trajectories, spec.states.n)
+    chunk = args.chunk_states or loaded.chunk_states
+    check_output(args.out, overwrite=args.overwrite, expect="jaxcable-study/1")
+    layout = study_layout(spec, chunk)
+    devices = jax.local_devices()
+    n_out = int((~spec.states.in_workspace).sum())
+    flagged = f" ({n_out} outside the nominal workspace, not simulated)" if n_out else ""
+    print(
+        f"{spec.name}: {spec.states.n:,} failure states{flagged} x {len(spec.planning)} planning "
+        f"variant(s) {list(spec.planning)} = {layout.plan.n_items:,} rollouts in "
+        f"{layout.plan.n_chunks} chunk(s), {len(devices)} {devices[0].platform} device(s)",
+        file=sys.stderr,
+    )
+    _RESUME["hint"] = f"finished chunks are kept in {args.out}; run the same command to resume"
+    rep = run_study(
+        spec, args.out, chunk_states=chunk, overwrite=args.overwrite, progress=_progress(args)
+    )
+    _report(args.out, rep, "rollouts", "rollouts/s")
+    if keep:
+        from jaxcable.io.store import write_trajectories
+
+        write_trajectories(spec, args.out, keep, args.decimate)
+        print(
+            f"{args.out}: time series of states {keep} (every {args.decimate}th step) in its "
+            "group 'trajectories'",
+            file=sys.stderr,
+        )
+    return 0
+
+
+def _indices(parser, text: str, n: int) -> list[int]:
+    if not text.strip():
+        return []
     try:
-        if args.command in commands:
-            return commands[args.command](args, parser)
+        idx = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        parser.error(f"--keep-trajectories {text!r}: expected state indices, e.g. 0,5,17")
+    bad = [i for i in idx if not 0 <= i < n]
+    if bad:
+        parser.error(f"--keep-trajectories: states {bad} do not exist (0..{n - 1})")
+    return sorted(set(idx))
+
+
+def _pairs(items: list[str], flag: str, parser) -> dict:
+    import math
+
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            parser.error(f"{flag} {item!r}: expected NAME=VALUE")
+        if value.lower() in ("true", "false"):
+            out[name] = value.lower() == "true"
+            continue
+        try:
+            out[name] = float(value)
+        except ValueError:
+            out[name] = value  # a label (a planning variant)
+            continue
+        if not math.isfinite(out[name]):
+            parser.error(f"{flag} {item!r}: VALUE must be finite")
+    return out
+
+
+def _plot(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from jaxcable.io.store import open_result, store_format
+    from jaxcable.report.plots import dataset_kind, plot_dataset
+
+    if args.dpi < 1:
+        parser.error(f"--dpi: expected a positive resolution, got {args.dpi}")
+    sel = _pairs(args.sel, "--sel", parser)
+    _check_image_path(args.out)
+    fmt = store_format(args.store)
+    if fmt is None:
+        from jaxcable.errors import StoreError
+
+        raise StoreError(
+            f"{args.store}: not a jaxcable store",
+            cli_fix="give a store written by `jaxcable sweep`, `study` or `simulate --out`",
+        )
+    ds = open_result(args.store, fmt, fmt.split("-")[1].split("/")[0])
+    if dataset_kind(ds) == "study":
+        from jaxcable.io.store import decode_planning
+
+        ds = decode_planning(ds)
+    fig = plot_dataset(ds, args.var, sel=sel)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=args.dpi)
+    print(f"{args.out}: drawn from {args.store}")
+    return 0
+
+
+def _simulate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import json
+    import time
+
+    import jax
+
+    from jaxcable.io.case_file import load_case
+    from jaxcable.io.store import check_output, write_dataset
+    from jaxcable.recovery.dataset import summary_dict, trajectory_dataset
+    from jaxcable.recovery.rollout import simulate
+
+    with _reading(args.config):
+        loaded = load_case(args.config, args.overrides)
+    robot, case, settings, info = loaded.robot, loaded.case, loaded.settings, loaded.info
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        check_output(out, overwrite=args.overwrite)  # before any work
+    progress = _progress(args)
+    t0 = time.perf_counter()
+    if progress:
+        print(
+            f"{loaded.name}: compiling and rolling out {settings.steps} control steps ...",
+            file=sys.stderr,
+            flush=True,
+        )
+    traj, summary = simulate(robot, case, settings)
+    summary = jax.block_until_ready(summary)
+    seconds = time.perf_counter() - t0
+    result = summary_dict(summary)
+    if args.summary_json:
+        print(json.dumps(result))
+    else:
+        print(
+            f"{loaded.name}: cable {loaded.broken_cable} fails at {float(case.t_fail):g} s; "
+            f"safe pose {[round(float(x), 4) for x in case.sp]} m ({loaded.sp_source}); "
+            f"{settings.steps} control steps in {seconds:.2f} s (compilation included)"
+        )
+        width = max(len(k) for k in result)
+        for key, value in result.items():
+            print(f"  {key:<{width}}  {value}")
+    if out is not None:
+        ds = trajectory_dataset(robot, traj, summary, {**info, "t_fail": float(case.t_fail)}, case)
+        write_dataset(ds, out, overwrite=args.overwrite)
+        print(f"{out}: time series written", file=sys.stderr)
+    if not result["reached_sp"]:
+        print(
+            f"jaxcable: the strategy did not reach the safe pose (exit {EXIT_NOT_REACHED})",
+            file=sys.stderr,
+        )
+        return EXIT_NOT_REACHED
+    return 0
+
+
+def _figures(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from jaxcable.examples import folder
+    from jaxcable.report.figures import make_figures
+
+    sweeps = Path(args.sweeps) if args.sweeps else Path("sweeps")
+    if args.sweeps is None and not (sweeps / "fig5_fig6.toml").is_file():
+        sweeps = folder()  # outside the repository: the installed examples
+    if not sweeps.is_dir():
+        parser.error(f"--sweeps {sweeps}: no such folder")
+    readme = args.readme or None
+    if readme and not Path(readme).is_file():
+        if args.readme != "README.md":
+            parser.error(f"--readme {readme}: no such file")
+        print(
+            f"jaxcable: note: no {readme} here; the comparison blocks are printed only",
+            file=sys.stderr,
+        )
+        readme = None
+    progress = _progress(args) or True  # a long job: say what it does (stderr)
+
+    def log(msg: str) -> None:
+        if progress:
+            print(msg, file=sys.stderr, flush=True)
+
+    blocks = make_figures(
+        sweeps, args.out_dir, work=args.work, readme=readme, log=log, study_store=args.study
+    )
+    for block in blocks:
+        print(block)
+    return 0
+
+
+def _info(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import platform
+    from importlib import metadata
+
+    import jax
+
+    print(f"jaxcable {_version()}")
+    print(f"python {platform.python_version()} ({platform.platform()})")
+    for pkg in ("jax", "jaxlib", "numpy", "xarray", "zarr", "matplotlib", "jaxopt", "tqdm"):
+        try:
+            print(f"{pkg} {metadata.version(pkg)}")
+        except metadata.PackageNotFoundError:
+            print(f"{pkg} not installed")
+    devices = jax.devices()
+    print(f"backend {jax.default_backend()}: {len(devices)} device(s) {devices}")
+    print(f"float64 (jax_enable_x64) {jax.config.jax_enable_x64}")
+    folder = jax.config.jax_compilation_cache_dir
+    if folder:
+        size = sum(p.stat().st_size for p in Path(folder).rglob("*") if p.is_file())
+        print(f"compilation cache {folder} ({size / 1e6:.1f} MB)")
+    else:
+        print("compilation cache off")
+    print(f"XLA_FLAGS {os.environ.get('XLA_FLAGS', '')!r}")
+    from jaxcable.examples import folder as examples
+
+    print(f"example files {examples()}")
+    return 0
+
+
+def _example(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from jaxcable import examples
+
+    if not args.name:
+        print(f"example files (in {examples.folder()}); `jaxcable example NAME` copies one:")
+        for name in examples.names():
+            print(f"  {name}")
+        return 0
+    try:
+        examples.path(args.name)
+    except KeyError:
+        parser.error(f"NAME {args.name!r}: no such example; `jaxcable example` lists them")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out {out}: is a file, not a folder")
+    try:
+        written = examples.copy(out, args.name)
+    except FileExistsError as err:
+        raise ConfigError(f"--out {out}: {err}") from None
+    for path in written:
+        print(f"{path}: written")
+    if not written:
+        print(f"{out}: already holds {args.name} (unchanged)")
+    return 0
+
+
+COMMANDS = {
+    "limits": _limits,
+    "sweep": _sweep,
+    "study": _study,
+    "plot": _plot,
+    "simulate": _simulate,
+    "figures": _figures,
+    "info": _info,
+    "example": _example,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    # Ctrl-C (KeyboardInterrupt) and SIGTERM end the same way at any moment: start-up,
+    # compilation, computation, writing.
+    handled = (signal.SIGINT,) + ((signal.SIGTERM,) if sys.platform != "win32" else ())
+    previous = {sig: signal.signal(sig, _on_signal) for sig in handled}
+    _RESUME["hint"] = None
+    try:
+        parser = _parser()
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_usage(sys.stderr)
+            print(
+                "jaxcable: error: a command is required (jaxcable --help lists them)",
+                file=sys.stderr,
+            )
+            return EXIT_USER_ERROR
+        if args.command != "example":
+            _configure(args)
+        return COMMANDS[args.command](args, parser)
     except JaxcableError as err:
         print(f"jaxcable: error: {err.cli_message()}", file=sys.stderr)
-        return 2
-    parser.error(f"unknown command {args.command!r}")
-    return 2
+        return EXIT_USER_ERROR
+    except OSError as err:
+        # A file the user named (unreadable, a folder where a file is needed, a full disk).
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"jaxcable: error: {where}{err.strerror or err}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:  # raised by a handler installed over ours
+        _exit_interrupted()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return EXIT_INTERRUPTED  # not reached
 
 
 if __name__ == "__main__":

@@ -227,3 +227,33 @@ def connect_lp_highs(robot: CableRobot, r, v, sp, broken: int, actuator: bool = 
     if res.status != 0:
         raise RuntimeError(f"linprog: {res.message}")
     return s @ res.x + mg, res.x
+
+
+def limits_iterative_scan(p, iterations: int = 40, shrink: float = 0.9):
+    r"""The paper's iterative limits (section 3.2.2) by checking every candidate in turn: the
+    reference for :func:`jaxcable.limits.iterative.limits_iterative`, which finds the first
+    passing candidate in closed form. Same inputs and outputs (a
+    :class:`~jaxcable.limits.problem.LineProblem` of one sample)."""
+    import jax.numpy as jnp
+
+    from jaxcable.limits.exact import limits_four, limits_three, limits_zonotope
+    from jaxcable.limits.iterative import _passes
+    from jaxcable.limits.problem import stacked
+
+    k = len(p.u)
+    solver = {3: limits_three, 4: limits_four}.get(k, limits_zonotope)
+    a0_min, a0_max, ok0 = solver(p, actuator=False)
+    p = stacked(p)
+    a0_min = jnp.where(ok0, a0_min, 0.0)
+    a0_max = jnp.where(ok0, a0_max, 0.0)
+    ref = 0.5 * (a0_min + a0_max)
+    factors = shrink ** jnp.arange(iterations, dtype=p.u.dtype)
+    cand_max = ref + (a0_max - ref) * factors
+    cand_min = ref + (a0_min - ref) * factors
+    pass_max = _passes(p, cand_max)
+    pass_min = _passes(p, cand_min)
+    a_max = cand_max[jnp.argmax(pass_max)]
+    a_min = cand_min[jnp.argmax(pass_min)]
+    feasible = ok0 & jnp.any(pass_max) & jnp.any(pass_min)
+    nan = jnp.asarray(jnp.nan, p.u.dtype)
+    return jnp.where(feasible, a_min, nan), jnp.where(feasible, a_max, nan), feasible

@@ -1,5 +1,5 @@
-r"""Deprecated: moved to :mod:`jaxcable.io.store` (0.2); this module re-exports it for one release.
-See ``docs/layout.md`` for what moved where."""
+r"""Deprecated: moved to :mod:`jaxcable.io.store` (0.2); this module re-exports it for one
+release. See ``docs/layout.md`` for what moved where."""
 
 import warnings
 

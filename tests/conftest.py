@@ -1,10 +1,20 @@
-"""Test settings: float64, strict rank promotion, shared robots and layouts."""
+"""Test settings: float64, strict rank promotion, a compilation cache shared by the session
+(its subprocesses included), shared robots and layouts."""
+
+import os
+import tempfile
 
 import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
+# One persistent compilation cache for the whole session: the CLI subprocesses of the tests
+# (which read JAXCABLE_CACHE_DIR) and this process reuse each other's compiled programs. Fresh
+# per session unless the caller sets it, so a test never depends on an earlier run.
+_CACHE = os.environ.setdefault("JAXCABLE_CACHE_DIR", tempfile.mkdtemp(prefix="jaxcable-cache-"))
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import jaxcable as jc  # noqa: E402
 

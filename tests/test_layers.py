@@ -25,6 +25,7 @@ LAYERS = {
     "jaxcable.studies": 4,
     "jaxcable.design": 5,
     "jaxcable.io": 6,
+    "jaxcable.examples": 6,  # the shipped files (data; read at the edge)
     "jaxcable.report": 7,
     "jaxcable.cli": 8,
     # Side modules: the NumPy/HiGHS references (tests and benchmarks only) and the deprecated
@@ -37,8 +38,14 @@ LAYERS = {
     "jaxcable.kinematics": 9,
     "jaxcable": 10,  # the public namespace (__init__)
 }
-SIDE = {"jaxcable.reference", "jaxcable.config", "jaxcable.sweep", "jaxcable.store",
-        "jaxcable.plots", "jaxcable.kinematics"}  # fmt: skip
+SIDE = {
+    "jaxcable.reference",
+    "jaxcable.config",
+    "jaxcable.sweep",
+    "jaxcable.store",
+    "jaxcable.plots",
+    "jaxcable.kinematics",
+}
 
 
 def _modules() -> dict[str, Path]:

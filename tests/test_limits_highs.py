@@ -59,9 +59,12 @@ def compare(robot, r, d, v, broken, actuator, method="exact"):
     np.testing.assert_array_equal(ours[2], feas, err_msg="feasibility differs from HiGHS")
     for k in (0, 1):
         np.testing.assert_allclose(
-            ours[k][feas], ref[feas, k], rtol=REL_TOL, atol=REL_TOL,
+            ours[k][feas],
+            ref[feas, k],
+            rtol=REL_TOL,
+            atol=REL_TOL,
             err_msg=("a_min", "a_max")[k],
-        )  # fmt: skip
+        )
         assert np.all(np.isnan(ours[k][~feas]))
     return feas
 

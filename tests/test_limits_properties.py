@@ -22,13 +22,20 @@ REL_TOL = 1e-9
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
-    x=coord, y=coord, z=height, d=vec, v=vec,
+    x=coord,
+    y=coord,
+    z=height,
+    d=vec,
+    v=vec,
     broken=st.sampled_from([None, 0, 1, 2, 3]),
     actuator=st.booleans(),
-    rho=st.floats(0.02, 0.05), c_min=st.floats(-3.0, -0.8), tau_max=st.floats(20.0, 80.0),
-)  # fmt: skip
-def test_limits_equal_highs_on_generated_cases(x, y, z, d, v, broken, actuator, rho, c_min,
-                                                tau_max):  # fmt: skip
+    rho=st.floats(0.02, 0.05),
+    c_min=st.floats(-3.0, -0.8),
+    tau_max=st.floats(20.0, 80.0),
+)
+def test_limits_equal_highs_on_generated_cases(
+    x, y, z, d, v, broken, actuator, rho, c_min, tau_max
+):
     d = np.asarray(d)
     if np.linalg.norm(d) < 1e-3:
         d = np.array([1.0, 0.0, 0.0])

@@ -17,11 +17,13 @@ def test_notebook_runs_and_has_no_outputs(name, monkeypatch):
             assert not cell.outputs and cell.execution_count is None, "commit without outputs"
     monkeypatch.setenv("JAXCABLE_NOTEBOOK_N", "25")  # small grid; the kernel inherits it
     monkeypatch.setenv("JAXCABLE_NOTEBOOK_FAST", "1")  # short rollouts
-    client = NotebookClient(nb, timeout=600, kernel_name="python3",
-                            resources={"metadata": {"path": str(NOTEBOOKS)}})  # fmt: skip
+    client = NotebookClient(
+        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOKS)}}
+    )
     client.execute()  # raises CellExecutionError naming the failing cell
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
-              if o.output_type == "error"]  # fmt: skip
+    errors = [
+        o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"
+    ]
     assert not errors
     images = sum("image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", []))
     assert images >= 4, f"expected the notebook's figures to render, got {images}"

@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 
 import jaxcable as jc
+from jaxcable.chunks import decode_attr
 from jaxcable.cli import main
 from jaxcable.errors import ConfigError
 from jaxcable.io import load_case
 from jaxcable.limits import slice_barycentre, static_equilibrium
-from jaxcable.recovery import FailureCase, Settings, line_rollout, simulate
+from jaxcable.recovery import Settings, line_rollout, simulate
 from jaxcable.recovery import planner as pl
 from jaxcable.recovery.connecting import connect_iterative, connect_lp, moving_frame
 from jaxcable.recovery.plant import plant_derivatives, plant_tensions, rest_state
@@ -193,8 +194,18 @@ def _synthetic_line(v0, L, lo, hi, steps=6000, dt=1e-3, max_replans=4):
     def step(carry, k):
         r, v, state, done = carry
         t = k * dt
-        out = pl.line_advance(state, r, v, t, sp, limits_fn, resolution=0.0, kp=400.0,
-                              kd=40.0, max_replans=max_replans)  # fmt: skip
+        out = pl.line_advance(
+            state,
+            r,
+            v,
+            t,
+            sp,
+            limits_fn,
+            resolution=0.0,
+            kp=400.0,
+            kd=40.0,
+            max_replans=max_replans,
+        )
         back = pl.line_replan(out, pl.line_plan_checked(limits_fn, r, v * 0, sp, t)[0], t)
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(out.replan, a, b), back, out)
         new = jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), state, out.state)
@@ -207,8 +218,15 @@ def _synthetic_line(v0, L, lo, hi, steps=6000, dt=1e-3, max_replans=4):
     (r, v, state, done), (x, a, mode, clipped) = jax.lax.scan(
         step, (r, v, state, False), jnp.arange(steps)
     )
-    return dict(end=float(r[0]), done=bool(done), scenario=int(state.scenario), x=np.asarray(x),
-                a=np.asarray(a), mode=np.asarray(mode), clipped=np.asarray(clipped))  # fmt: skip
+    return dict(
+        end=float(r[0]),
+        done=bool(done),
+        scenario=int(state.scenario),
+        x=np.asarray(x),
+        a=np.asarray(a),
+        mode=np.asarray(mode),
+        clipped=np.asarray(clipped),
+    )
 
 
 def test_planner_scenario_1_feasible_polynomial():
@@ -258,8 +276,9 @@ def test_planner_scenario_3_pass_stop_and_return():
 def _brake_state(sv_sign, replans):
     d = jnp.array([1.0, 0.0, 0.0])
     state = pl.line_plan(jnp.zeros(3), jnp.zeros(3), jnp.array([1.3, 0.0, 0.0]), 0.0, 1.0)
-    return dataclasses.replace(state, mode=jnp.asarray(pl.Mode.BRAKE),
-                               replans=jnp.asarray(replans)), sv_sign * 0.2 * d  # fmt: skip
+    return dataclasses.replace(
+        state, mode=jnp.asarray(pl.Mode.BRAKE), replans=jnp.asarray(replans)
+    ), sv_sign * 0.2 * d
 
 
 def test_planner_labels_a_stop_short_of_the_sp_and_a_spent_budget():
@@ -333,8 +352,9 @@ def test_metrics_are_taken_where_the_strategy_ends(paper_run):
     np.testing.assert_allclose(float(s.strategy_time_s), t[end] - 1e-3 - 0.5, atol=1e-9)
     # Recovery time: the first time after which the end effector stays within 5 mm and
     # 1 cm/s of the SP, recomputed from the time series.
-    inside = (np.linalg.norm(r - np.asarray(SP), axis=1) < 5e-3) & (np.linalg.norm(v, axis=1)
-                                                                    < 1e-2)  # fmt: skip
+    inside = (np.linalg.norm(r - np.asarray(SP), axis=1) < 5e-3) & (
+        np.linalg.norm(v, axis=1) < 1e-2
+    )
     first = np.flatnonzero(~inside)[-1] + 1
     np.testing.assert_allclose(float(s.recovery_time_s), t[first] - 0.5, atol=1e-9)
     assert float(s.recovery_time_s) < float(s.strategy_time_s)  # within 5 mm before the law ends
@@ -350,8 +370,9 @@ def test_torque_saturation_is_counted_and_sized():
     assert int(s.torque_saturated_steps) > 100 and bool(s.limits_violated) and not bool(s.clean)
     # The demand before the clip is reported: beyond the -1.1 N m the motors can give.
     assert float(s.max_torque_demand_Nm) > 1.5
-    np.testing.assert_allclose(float(s.torque_excess_Nm), float(s.max_torque_demand_Nm) - 1.1,
-                               rtol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(
+        float(s.torque_excess_Nm), float(s.max_torque_demand_Nm) - 1.1, rtol=1e-9
+    )
     # The count matches the time series: line steps where a live motor sits at a torque bound
     # (the clip). On the connecting path the LP's optimum sits on the bound by design (its
     # torque rows are active): at the bound, not beyond it, so not counted.
@@ -466,28 +487,17 @@ def test_readme_recovery_comparison_matches(recovery):
     block = recovery_markdown(runs, fig8)
     readme = (ROOT / "README.md").read_text()
     assert replace_block(readme, block, RECOVERY_BLOCK) == readme, "run `jaxcable figures`"
-    for name in ("fig8_motion_laws", "fig9_xy", "fig10_3d", "fig11_coordinates",
-                 "fig12_tensions", "fig13_torques", "fig14_taumax", "fig15_cmin"):  # fmt: skip
+    for name in (
+        "fig8_motion_laws",
+        "fig9_xy",
+        "fig10_3d",
+        "fig11_coordinates",
+        "fig12_tensions",
+        "fig13_torques",
+        "fig14_taumax",
+        "fig15_cmin",
+    ):
         assert (ROOT / "figures" / f"{name}.png").stat().st_size > 20_000, name
-
-
-def test_vmap_over_failure_states_equals_single_runs(paper_run):
-    robot, case, _, _, _ = paper_run
-    settings = Settings(duration=1.2)
-    rng = np.random.default_rng(11)
-    r = jnp.asarray(np.asarray(case.r_fail) + rng.normal(size=(3, 3)) * 0.05)
-    v = jnp.asarray(np.asarray(case.v_fail) + rng.normal(size=(3, 3)) * 0.05)
-    batch = dataclasses.replace(case, r_fail=r, v_fail=v, t_fail=jnp.full(3, 0.5),
-                                sp=jnp.broadcast_to(case.sp, (3, 3)),
-                                broken=jnp.full(3, 2))  # fmt: skip
-    in_axes = FailureCase(0, 0, 0, 0, 0)
-    f = jax.jit(jax.vmap(lambda c: simulate(robot, c, settings)[1], in_axes=(in_axes,)))
-    many = f(batch)
-    for i in range(3):
-        one = sim(robot, jax.tree_util.tree_map(lambda x, i=i: x[i], batch), settings)[1]
-        np.testing.assert_allclose(many.final_position_error_m[i], one.final_position_error_m,
-                                   rtol=1e-9, atol=1e-12)  # fmt: skip
-        assert int(many.scenario[i]) == int(one.scenario)
 
 
 def test_grad_through_the_rollout_matches_finite_differences(paper_run):
@@ -501,7 +511,9 @@ def test_grad_through_the_rollout_matches_finite_differences(paper_run):
         return jnp.concatenate([r[900, 1:2], r[-1]])  # y mid-line, and the final position
 
     args = (case.sp, robot.mass, robot.rho)
-    jac = jax.jacrev(outputs, argnums=(0, 1, 2))(*args)  # reverse mode, as for tuning
+    # Forward mode (as the tuning and sensitivity tools use it: few parameters, a long
+    # rollout); reverse mode is tested on the event machinery in tests/test_batching.py.
+    jac = jax.jacfwd(outputs, argnums=(0, 1, 2))(*args)
     for i in range(3):
         e = jnp.zeros(3).at[i].set(h)
         fd = (outputs(case.sp + e, *args[1:])[0] - outputs(case.sp - e, *args[1:])[0]) / (2 * h)
@@ -546,12 +558,16 @@ def test_bad_case_files(tmp_path, change, fragment):
 def test_barycentre_safe_pose_from_the_file(tmp_path):
     import re
 
-    text = re.sub(r"(?m)^position = \[0.55, 0.6, 0.3\].*$", "height = 0.3",
-                  (SWEEPS / "paper_case.toml").read_text())  # fmt: skip
+    text = re.sub(
+        r"(?m)^position = \[0.55, 0.6, 0.3\].*$",
+        "height = 0.3",
+        (SWEEPS / "paper_case.toml").read_text(),
+    )
     assert "height = 0.3" in text
     path = tmp_path / "c.toml"
-    path.write_text(text.replace('file = "robots/paper.toml"',
-                                 f'file = "{SWEEPS / "robots" / "paper.toml"}"'))  # fmt: skip
+    path.write_text(
+        text.replace('file = "robots/paper.toml"', f'file = "{SWEEPS / "robots" / "paper.toml"}"')
+    )
     _loaded = load_case(path)
     case, info = _loaded.case, _loaded.info
     np.testing.assert_allclose(np.asarray(case.sp)[:2], [0.80, 0.53], atol=0.01)
@@ -560,18 +576,29 @@ def test_barycentre_safe_pose_from_the_file(tmp_path):
 
 def test_cli_simulate_summary_json_and_store(tmp_path, capsys):
     out = tmp_path / "run.zarr"
-    assert main(["simulate", "sweeps/paper_case.toml", "--summary-json", "--out", str(out),
-                 "--set", "simulation.duration=1.5"]) == 0  # fmt: skip
+    assert main(["simulate", "sweeps/paper_case.toml", "--summary-json", "--out", str(out)]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    for key in ("reached_sp", "clean", "final_position_error_m", "final_speed_m_s",
-                "connecting_path_s", "recovery_time_s", "min_live_tension_N",
-                "max_torque_demand_Nm", "limits_violated"):  # fmt: skip
+    for key in (
+        "reached_sp",
+        "clean",
+        "final_position_error_m",
+        "final_speed_m_s",
+        "connecting_path_s",
+        "recovery_time_s",
+        "min_live_tension_N",
+        "max_torque_demand_Nm",
+        "limits_violated",
+    ):
         assert key in summary
     assert summary["reached_sp"] is True
     import xarray as xr
 
     ds = xr.open_dataset(out, engine="zarr", consolidated=False)
-    assert ds.tension.dims == ("time", "cable") and ds.sizes["time"] == 1500
-    assert ds.attrs["summary"]["reached_sp"] is True
+    assert ds.tension.dims == ("time", "cable") and ds.sizes["time"] == 2000
+    assert decode_attr(ds.attrs, "summary")["reached_sp"] is True
+    # The failure is in the store, not only in the case text; booleans are booleans.
+    np.testing.assert_allclose(ds.sp.values, [0.55, 0.6, 0.3])
+    np.testing.assert_allclose(ds.r_fail.values, [1.85, 0.55, 0.4])
+    assert int(ds.broken) == 3 and float(ds.t_fail) == 0.5 and ds.taut.dtype == bool
     assert main(["simulate", "sweeps/paper_case.toml", "--out", str(out)]) == 2
     assert "--overwrite" in capsys.readouterr().err

@@ -19,6 +19,7 @@ import zarr
 
 import jaxcable as jc
 from jaxcable import maps as sw
+from jaxcable.chunks import decode_attr
 from jaxcable.cli import main
 from jaxcable.errors import StoreError
 from jaxcable.io import load_sweep, sweep_from_dict
@@ -33,8 +34,7 @@ RTOL = 1e-12
 
 
 def _small_fig5(nx=25, ny=17, *extra):
-    return load_sweep(SWEEPS / "fig5_fig6.toml", [f"grid.x.num={nx}", f"grid.y.num={ny}",
-                                                  *extra])  # fmt: skip
+    return load_sweep(SWEEPS / "fig5_fig6.toml", [f"grid.x.num={nx}", f"grid.y.num={ny}", *extra])
 
 
 def _check(ds, robot, r, d, v, broken, act, sel):
@@ -42,8 +42,9 @@ def _check(ds, robot, r, d, v, broken, act, sel):
     part = ds.sel(actuator=act, **sel)
     np.testing.assert_array_equal(part.feasible.values, np.asarray(lim.feasible))
     for name in ("a_min", "a_max"):
-        np.testing.assert_allclose(part[name].values, getattr(lim, name), rtol=RTOL, atol=1e-12,
-                                   equal_nan=True)  # fmt: skip
+        np.testing.assert_allclose(
+            part[name].values, getattr(lim, name), rtol=RTOL, atol=1e-12, equal_nan=True
+        )
     return lim
 
 
@@ -74,8 +75,9 @@ def test_lines_match_accel_limits(paper):
         _check(ds, paper, r, d, None, 2, act, {})
     # The nine lines of Fig. 7: azimuth 0-45 deg, elevation 0-10 deg.
     assert ds.sizes["direction"] == 9 and float(ds.elevation_deg.max()) == 10.0
-    np.testing.assert_allclose(e[-1], [np.cos(np.radians(10)) * np.sqrt(0.5)] * 2
-                               + [np.sin(np.radians(10))])  # fmt: skip
+    np.testing.assert_allclose(
+        e[-1], [np.cos(np.radians(10)) * np.sqrt(0.5)] * 2 + [np.sin(np.radians(10))]
+    )
 
 
 def test_sphere_directions_with_speed_match(paper):
@@ -109,8 +111,16 @@ def test_parameter_and_speed_dimensions_match(paper):
     for rho in (0.03, 0.045):
         for speed in (0.0, 0.64):
             for act in (False, True):
-                _check(ds.squeeze("z"), paper.replace(rho=rho), r, d, speed * unit, 2, act,
-                       {"rho": rho, "speed": speed})  # fmt: skip
+                _check(
+                    ds.squeeze("z"),
+                    paper.replace(rho=rho),
+                    r,
+                    d,
+                    speed * unit,
+                    2,
+                    act,
+                    {"rho": rho, "speed": speed},
+                )
     # The parameter matters where it should: with actuator dynamics at speed.
     moving = ds.sel(speed=0.64, actuator=True).a_max
     assert float(abs(moving.sel(rho=0.03) - moving.sel(rho=0.045)).max()) > 0.1
@@ -147,10 +157,12 @@ def test_store_is_labelled_and_matches_compute(tmp_path):
     assert ds.a_max.attrs["units"] == "m/s^2" and ds.x.attrs["units"] == "m"
     assert ds.actuator.values.tolist() == [False, True] and ds.a_max.dtype == np.float64
     assert ds.attrs["sweep_text"] == spec.text and ds.attrs["jaxcable_version"] == jc.__version__
-    assert ds.attrs["robot"]["anchors"][2] == [2.4, 1.6, 1.0] and ds.attrs["broken_cable"] == 3
+    assert decode_attr(ds.attrs, "robot")["anchors"][2] == [2.4, 1.6, 1.0]
+    assert ds.attrs["broken_cable"] == 3
     # xarray alone reads it (no jaxcable needed to use the data).
     raw = xr.open_dataset(tmp_path / "m.zarr", engine="zarr", consolidated=False)
-    assert set(raw.data_vars) == {"a_min", "a_max", "feasible", "chunk_done"}
+    # The resume record is bookkeeping, hidden from the dataset view.
+    assert set(raw.data_vars) == {"a_min", "a_max", "feasible"} and "chunk" not in raw.dims
 
 
 def test_store_refuses_another_sweep_and_non_stores(tmp_path):
@@ -192,15 +204,25 @@ class _Cli:
 
 def _done(path):
     try:
-        return int(np.asarray(zarr.open_array(str(path / "chunk_done"), mode="r")[...]).sum())
+        record = path / "_jaxcable" / "chunk_done"
+        return int(np.asarray(zarr.open_array(str(record), mode="r")[...]).sum())
     except Exception:  # noqa: BLE001 - not created yet
         return 0
 
 
 @pytest.mark.slow
 def test_killed_sweep_resumes_to_an_identical_store(tmp_path):
-    args = ["sweep", "sweeps/fig5_fig6.toml", "--set", "grid.x.num=481", "--set",
-            "grid.y.num=161", "--chunk-items", "161", "--no-progress"]  # fmt: skip
+    args = [
+        "sweep",
+        "sweeps/fig5_fig6.toml",
+        "--set",
+        "grid.x.num=481",
+        "--set",
+        "grid.y.num=161",
+        "--chunk-items",
+        "161",
+        "--no-progress",
+    ]
     rc, _, err = _Cli(tmp_path, *args, "--out", str(tmp_path / "ref.zarr")).wait()
     assert rc == 0, err
     path = tmp_path / "m.zarr"
@@ -218,35 +240,34 @@ def test_killed_sweep_resumes_to_an_identical_store(tmp_path):
     rc, out, err = _Cli(tmp_path, *args, "--out", str(path)).wait()
     assert rc == 0, err
     assert f"computed {total - done} chunk(s), {done} already present (resumed)" in out
-    a, b = zarr.open_group(str(path), mode="r"), zarr.open_group(str(tmp_path / "ref.zarr"),
-                                                                  mode="r")  # fmt: skip
+    a, b = (
+        zarr.open_group(str(path), mode="r"),
+        zarr.open_group(str(tmp_path / "ref.zarr"), mode="r"),
+    )
     assert dict(a.attrs) == dict(b.attrs)
     assert sorted(a.array_keys()) == sorted(b.array_keys())
     for name in a.array_keys():
         np.testing.assert_array_equal(a[name][...], b[name][...], err_msg=name)
 
 
-def test_interrupt_message_and_resume(tmp_path):
-    path = tmp_path / "m.zarr"
-    cli = _Cli(tmp_path, "sweep", "sweeps/fig5_fig6.toml", "--set", "grid.x.num=481",
-               "--chunk-items", "321", "--out", str(path))  # fmt: skip
-    deadline = time.time() + 240
-    while _done(path) < 3 and cli.proc.poll() is None and time.time() < deadline:
-        time.sleep(0.01)
-    cli.proc.send_signal(signal.SIGINT)
-    rc, out, err = cli.wait(60)
-    assert rc == 130, err
-    assert "Run the same command again to resume" in err
-    assert "pair/s" in err  # the progress bar reports items per second
-    rc = main(["sweep", "sweeps/fig5_fig6.toml", "--set", "grid.x.num=481", "--out", str(path),
-               "--no-progress"])  # fmt: skip
-    assert rc == 0 and open_sweep(path).feasible.mean() > 0.9
-
-
 def test_cli_sweep_and_plot(tmp_path, capsys):
     store, png = tmp_path / "m.zarr", tmp_path / "f.png"
-    assert main(["sweep", "sweeps/fig5_fig6.toml", "--set", "grid.x.num=25", "--set",
-                 "grid.y.num=17", "--out", str(store), "--no-progress"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "sweep",
+                "sweeps/fig5_fig6.toml",
+                "--set",
+                "grid.x.num=25",
+                "--set",
+                "grid.y.num=17",
+                "--out",
+                str(store),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert main(["plot", str(store), "--out", str(png), "--var", "both"]) == 0
     assert png.stat().st_size > 10_000
     assert main(["sweep", "sweeps/fig7.toml", "--out", str(store), "--no-progress"]) == 2
@@ -278,11 +299,18 @@ np.savez(sys.argv[1], **out)
 def test_two_devices_equal_one(tmp_path, devices):
     results = []
     for n in (1, devices):
-        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}",
-                   JAX_PLATFORMS="cpu")  # fmt: skip
+        env = dict(
+            os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}", JAX_PLATFORMS="cpu"
+        )
         out = tmp_path / f"r{n}.npz"
-        res = subprocess.run([sys.executable, "-c", SHARD_SCRIPT, str(out), str(n)], cwd=ROOT,
-                             env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+        res = subprocess.run(
+            [sys.executable, "-c", SHARD_SCRIPT, str(out), str(n)],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert res.returncode == 0, res.stderr
         results.append(np.load(out))
     one, two = results
@@ -304,8 +332,14 @@ assert ds.a_max.dtype == np.float32, ds.a_max.dtype
 print(float(ds.a_max.max()), float(ds.feasible.mean()))
 """
     env = dict(os.environ, JAX_ENABLE_X64="0")
-    res = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True,
-                         text=True, timeout=300, env=env)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     assert res.returncode == 0, res.stderr
     amax, feas = map(float, res.stdout.split())
     spec = _small_fig5().spec

@@ -11,7 +11,9 @@ from jaxcable.io import apply_overrides, load_sweep, sweep_from_dict
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
 # Sweep files; the failure cases (a [failure] table, jaxcable simulate) are tested elsewhere.
-SHIPPED = sorted(p.name for p in SWEEPS.glob("*.toml") if "[failure]" not in p.read_text())
+SHIPPED = sorted(
+    p.name for p in SWEEPS.glob("*.toml") if "[grid]" in p.read_text() or "[lines]" in p.read_text()
+)
 
 GOOD = """
 name = "t"

@@ -12,12 +12,28 @@ Nothing below this layer reads a file. Imports the engine layers; never the repo
 
 from jaxcable.io.case_file import CaseFile, case_from_dict, load_case
 from jaxcable.io.robot_file import load_robot, robot_from_dict
-from jaxcable.io.store import SweepReport, open_sweep, run_sweep
+from jaxcable.io.store import (
+    StoreReport,
+    SweepReport,
+    open_study,
+    open_sweep,
+    run_study,
+    run_sweep,
+    write_dataset,
+)
+from jaxcable.io.study_file import StudyFile, load_study, study_from_dict
 from jaxcable.io.sweep_file import SweepFile, load_sweep, sweep_from_dict
 from jaxcable.io.toml import apply_overrides
 
 __all__ = [
     "CaseFile",
+    "StoreReport",
+    "StudyFile",
+    "load_study",
+    "open_study",
+    "run_study",
+    "study_from_dict",
+    "write_dataset",
     "SweepFile",
     "SweepReport",
     "apply_overrides",

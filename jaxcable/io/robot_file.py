@@ -73,15 +73,15 @@ def load_robot(path: str | Path) -> CableRobot:
 
 
 def robot_table(
-    data: dict, source: Source, base_dir: str | Path, *, intact_ok: bool, extra_keys=()
+    data: dict, source: Source, base_dir: str | Path, *, intact_ok: bool, broken: bool = True
 ) -> tuple[CableRobot, int, dict]:
     r"""The ``[robot]`` table of a sweep, case or study file: a robot ``file`` (relative to
     ``base_dir``; default the paper's robot) with per-field overrides, and the broken cable's
-    1-based number ``broken`` (0 = intact, if ``intact_ok``).
+    1-based number ``broken`` (0 = intact, if ``intact_ok``; not in the table if ``broken`` is
+    False: a study's broken cables are in its ``[states]``).
 
-    Returns ``(robot, broken, table)``; ``extra_keys`` are further keys the caller reads
-    itself from the table (returned in ``table``)."""
-    allowed = ("file", "broken", *ROBOT_KEYS, *ACTUATOR_KEYS, *extra_keys)
+    Returns ``(robot, broken, table)``."""
+    allowed = ("file", *(("broken",) if broken else ()), *ROBOT_KEYS, *ACTUATOR_KEYS)
     rob = table(data, "robot", allowed, source)
     if "file" in rob:
         if not isinstance(rob["file"], str):
@@ -101,15 +101,15 @@ def robot_table(
         except InputError as err:
             raise source.wrap(err, ("robot",)) from None
     m = robot.n_cables
-    if "broken" not in rob and "broken" not in extra_keys:
+    if not broken:
+        return robot, 0, rob
+    if "broken" not in rob:
         raise source.error(
             ("robot",),
             f"missing key 'broken' (the failing cable, 1..{m}"
             + (", or 0 for the intact robot)" if intact_ok else ")"),
         )
-    broken = rob.get("broken", 0)
-    if "broken" in extra_keys:
-        return robot, broken, rob
+    broken = rob["broken"]
     lo = 0 if intact_ok else 1
     if isinstance(broken, bool) or not isinstance(broken, int) or not lo <= broken <= m:
         expected = (

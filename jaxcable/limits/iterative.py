@@ -26,32 +26,53 @@ import jax.numpy as jnp
 
 from jaxcable.limits.exact import limits_four, limits_three, limits_zonotope
 from jaxcable.limits.problem import LineProblem, stacked
+from jaxcable.model.vectors import (
+    matvec,
+    rany,
+    reduce_last,
+    rmax,
+    rmin,
+    solve3,
+    vecmat,
+    weighted_gram,
+)
 
 #: Defaults of the iterative method (our choice: the paper gives none).
 DEFAULT_ITERATIONS = 40
 DEFAULT_SHRINK = 0.9
 
 
-def _tensions(p: LineProblem, a: jax.Array) -> jax.Array:
-    """Tension distribution at acceleration ``a`` (``a``: ``(N,)`` -> ``(N, k)``)."""
-    w = p.mass * (a[:, None] * p.d[None, :] - p.gravity[None, :])  # (N, 3) required S tau
+def _affine(p: LineProblem) -> tuple[jax.Array, jax.Array]:
+    r"""The tension distribution as an affine function of the acceleration,
+    ``tau(a) = t0 + a t1`` (``(k,)`` each): ``tau = tau_mid + S^+ (m (a d - g) - S tau_mid)``,
+    the minimum-norm correction with ``S^+ = S^T (S S^T)^-1`` (equal to ``S^-1`` with three live
+    cables), by 3 x 3 solves by the adjugate (elementwise; an SVD-based pinv called LAPACK per
+    sample, slow in batches and unsafe on several host devices)."""
     tau_mid = 0.5 * (p.tau_min + p.tau_max)
-    s = p.u.T  # (3, k) live columns of S
-    pinv = jnp.linalg.pinv(s)  # (k, 3); equals S^{-1} with three live cables
-    return tau_mid[None, :] + (w - (s @ tau_mid)[None, :]) @ pinv.T
+    u = p.u  # (k, 3): rows are the live columns of S
+    gram = weighted_gram(jnp.ones_like(tau_mid), u)
+    rhs = jnp.stack([-p.mass * p.gravity - vecmat(tau_mid, u), p.mass * p.d])  # (2, 3)
+    corr = solve3(jnp.broadcast_to(gram, (2, 3, 3)), rhs)
+    return tau_mid + matvec(u, corr[0]), matvec(u, corr[1])
 
 
-def _passes(p: LineProblem, a: jax.Array) -> jax.Array:
-    tau = _tensions(p, a)
+def _tensions(p: LineProblem, a: jax.Array, aff=None) -> jax.Array:
+    """Tension distribution at accelerations ``a`` (``a``: ``(N,)`` -> ``(N, k)``)."""
+    t0, t1 = _affine(p) if aff is None else aff
+    return t0[None, :] + a[:, None] * t1[None, :]
+
+
+def _passes(p: LineProblem, a: jax.Array, aff=None) -> jax.Array:
+    tau = _tensions(p, a, aff)
     rtol = 1e3 * float(jnp.finfo(tau.dtype).eps)
     tol = (rtol * (1.0 + p.tau_max))[None, :]
     lo, hi = p.tau_min[None, :], p.tau_max[None, :]
-    ok = jnp.all((tau >= lo - tol) & (tau <= hi + tol), axis=-1)
+    ok = reduce_last(jnp.logical_and, (tau >= lo - tol) & (tau <= hi + tol))
     # Eq. 7 with r'' = a d: c = -rho tau - e a - kappa.
     c = -p.rho[None, :] * tau - p.e[None, :] * a[:, None] - p.kappa[None, :]
     ctol = (rtol * (1.0 + jnp.abs(p.c_max) + jnp.abs(p.c_min)))[None, :]
     lo, hi = p.c_min[None, :], p.c_max[None, :]
-    ok = ok & jnp.all((c >= lo - ctol) & (c <= hi + ctol), axis=-1)
+    ok = ok & reduce_last(jnp.logical_and, (c >= lo - ctol) & (c <= hi + ctol))
     return ok
 
 
@@ -71,14 +92,50 @@ def limits_iterative(
     a0_min = jnp.where(ok0, a0_min, 0.0)
     a0_max = jnp.where(ok0, a0_max, 0.0)
     ref = 0.5 * (a0_min + a0_max)
-    factors = shrink ** jnp.arange(iterations, dtype=p.u.dtype)
-    cand_max = ref + (a0_max - ref) * factors
-    cand_min = ref + (a0_min - ref) * factors
-    pass_max = _passes(p, cand_max)
-    pass_min = _passes(p, cand_min)
-    # First passing candidate (argmax of a boolean returns the first True).
-    a_max = cand_max[jnp.argmax(pass_max)]
-    a_min = cand_min[jnp.argmax(pass_min)]
-    feasible = ok0 & jnp.any(pass_max) & jnp.any(pass_min)
+    aff = _affine(p)
+    lower, upper = _passing_interval(p, aff)
+    a_max, ok_max = _first_passing(p, aff, ref, a0_max, lower, upper, iterations, shrink)
+    a_min, ok_min = _first_passing(p, aff, ref, a0_min, lower, upper, iterations, shrink)
+    feasible = ok0 & ok_max & ok_min
     nan = jnp.asarray(jnp.nan, p.u.dtype)
     return jnp.where(feasible, a_min, nan), jnp.where(feasible, a_max, nan), feasible
+
+
+def _passing_interval(p: LineProblem, aff) -> tuple[jax.Array, jax.Array]:
+    r"""The accelerations ``[lower, upper]`` at which the distribution of :func:`_tensions`
+    passes the check: its tensions and torques are affine in ``a``, so the passing set is an
+    interval (bounds without the check's rounding tolerance; the candidates near them are
+    checked by :func:`_passes` itself)."""
+    t0, t1 = aff
+    c0 = -p.rho * t0 - p.kappa  # eq. 7 with r'' = a d: c = -rho tau - e a - kappa
+    c1 = -p.rho * t1 - p.e
+    # Rows r0 + r1 a >= 0.
+    r0 = jnp.concatenate([t0 - p.tau_min, p.tau_max - t0, c0 - p.c_min, p.c_max - c0])
+    r1 = jnp.concatenate([t1, -t1, c1, -c1])
+    safe = jnp.where(r1 == 0, 1.0, r1)
+    root = -r0 / safe
+    inf = jnp.asarray(jnp.inf, r0.dtype)
+    lower = rmax(jnp.where(r1 > 0, root, -inf))
+    upper = rmin(jnp.where(r1 < 0, root, inf))
+    # A row with zero slope holds everywhere or nowhere.
+    flat_bad = rany((r1 == 0) & (r0 < 0))
+    return jnp.where(flat_bad, inf, lower), jnp.where(flat_bad, -inf, upper)
+
+
+def _first_passing(p, aff, ref, a0, lower, upper, iterations, shrink):
+    r"""The first passing candidate ``a_j = ref + (a0 - ref) shrink^j`` (``j < iterations``)
+    and whether there is one, without checking all of them: the candidates move monotonically
+    towards ``ref`` and the passing set is an interval, so the first one inside it follows in
+    closed form; the three candidates around that index are checked with :func:`_passes`
+    (rounding at the interval's ends decides which of them), which gives exactly the result
+    of checking every candidate in turn (tested against that scan)."""
+    span = a0 - ref
+    bound = jnp.where(span > 0, upper, lower)  # the side of the interval the candidates enter
+    ratio = (bound - ref) / jnp.where(span == 0, 1.0, span)
+    # The first j with shrink^j <= ratio (0 if a0 is already inside; none if ratio <= 0).
+    est = jnp.ceil(jnp.log(jnp.where(ratio > 0, jnp.minimum(ratio, 1.0), 1.0)) / jnp.log(shrink))
+    est = jnp.where((span == 0) | (ratio >= 1), 0.0, jnp.where(ratio > 0, est, iterations))
+    j = jnp.clip(est - 1 + jnp.arange(3, dtype=ref.dtype), 0, iterations - 1)
+    cand = ref + span * shrink**j
+    passes = _passes(p, cand, aff) & (est <= iterations)
+    return cand[jnp.argmax(passes)], jnp.any(passes)

@@ -2,21 +2,21 @@ r"""Sweep results as labelled data: the :class:`xarray.Dataset` layout of a swee
 
 Data variables ``a_min``, ``a_max`` [m/s^2] and ``feasible`` over the spec's dimensions,
 coordinates in SI units, and attributes with the robot, the sweep file's text, the package
-version and a fingerprint of the sweep. :func:`jaxcable.maps.engine.compute` returns this
-layout in memory; :mod:`jaxcable.io.store` writes the same layout to Zarr.
+version and a fingerprint of the sweep (nested values as JSON strings, which netCDF holds:
+:func:`jaxcable.chunks.decode_attr` reads them back). :func:`jaxcable.maps.engine.compute`
+returns this layout in memory; :mod:`jaxcable.io.store` writes the same layout to Zarr.
 """
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from jaxcable._version import __version__
-from jaxcable.chunks import Plan, plan_chunks
+from jaxcable.chunks import ResultLayout, Variable, plan_chunks
 from jaxcable.maps.spec import DEFAULT_CHUNK_ITEMS, PARAM_UNITS, SweepSpec
+from jaxcable.model.robot import robot_dict
 
-__all__ = ["FORMAT", "VARS", "attributes", "coords", "dataset_from_arrays"]
+__all__ = ["FORMAT", "VARS", "sweep_layout", "coords", "dataset_from_arrays"]
 
 FORMAT = "jaxcable-sweep/1"
 VARS = {
@@ -24,36 +24,6 @@ VARS = {
     "a_max": ("largest acceleration along the direction", "m/s^2"),
     "feasible": ("static and dynamic equilibrium possible (else limits are NaN)", "1"),
 }
-
-
-def _robot_attrs(spec: SweepSpec) -> dict:
-    return {
-        f.name: np.asarray(getattr(spec.robot, f.name)).tolist()
-        for f in dataclasses.fields(spec.robot)
-    }
-
-
-def attributes(spec: SweepSpec, layout: Plan) -> dict:
-    r"""The store's global attributes (JSON-serialisable)."""
-    return {
-        "format": FORMAT,
-        "title": f"jaxcable acceleration limits: {spec.name}",
-        "sweep_name": spec.name,
-        "sweep_description": spec.description,
-        "sweep_text": spec.text,
-        "sweep_source": spec.source,
-        "fingerprint": spec.fingerprint(),
-        "jaxcable_version": __version__,
-        "robot": _robot_attrs(spec),
-        # User-facing cable numbers are 1-based (paper); 0 means the intact robot.
-        "broken_cable": 0 if spec.broken is None else spec.broken + 1,
-        "direction_rule": spec.rule,
-        "target": None if spec.target is None else np.asarray(spec.target).tolist(),
-        "speed_m_s": float(spec.speed),
-        "method": spec.method,
-        "chunk_shape": list(layout.chunk),
-        "units": "SI: m, m/s, m/s^2, N, N m, kg",
-    }
 
 
 def coords(spec: SweepSpec) -> dict[str, tuple[tuple[str, ...], np.ndarray, dict]]:
@@ -79,14 +49,46 @@ def coords(spec: SweepSpec) -> dict[str, tuple[tuple[str, ...], np.ndarray, dict
     return out
 
 
+def sweep_layout(spec: SweepSpec, chunk_items: int = DEFAULT_CHUNK_ITEMS) -> ResultLayout:
+    r"""The :class:`~jaxcable.chunks.ResultLayout` of a sweep: its variables, coordinates,
+    attributes and chunks (at most ``chunk_items`` items each)."""
+    plan = plan_chunks(spec.shape, len(spec.params) + 1, chunk_items)
+    variables = {
+        name: Variable(
+            dtype=np.dtype(bool) if name == "feasible" else spec.dtype,
+            fill=False if name == "feasible" else np.nan,
+            attrs={"long_name": long_name, "units": units},
+        )
+        for name, (long_name, units) in VARS.items()
+    }
+    attrs = {
+        "title": f"jaxcable acceleration limits: {spec.name}",
+        "sweep_name": spec.name,
+        "sweep_description": spec.description,
+        "sweep_text": spec.text,
+        "sweep_source": spec.source,
+        "jaxcable_version": __version__,
+        "robot": robot_dict(spec.robot),
+        # User-facing cable numbers are 1-based (paper); 0 means the intact robot.
+        "broken_cable": 0 if spec.broken is None else spec.broken + 1,
+        "direction_rule": spec.rule,
+        "target": None if spec.target is None else np.asarray(spec.target).tolist(),
+        "speed_m_s": float(spec.speed),
+        "method": spec.method,
+        "units": "SI: m, m/s, m/s^2, N, N m, kg",
+    }
+    return ResultLayout(
+        format=FORMAT,
+        fingerprint=spec.fingerprint(),
+        dims=spec.dims,
+        plan=plan,
+        variables=variables,
+        coords=coords(spec),
+        attrs=attrs,
+    )
+
+
 def dataset_from_arrays(spec: SweepSpec, a_min, a_max, feasible, *, chunk_items=None):
     r"""A labelled :class:`xarray.Dataset` from full result arrays of ``spec.shape``."""
-    import xarray as xr
-
-    layout = plan_chunks(spec.shape, len(spec.params) + 1, chunk_items or DEFAULT_CHUNK_ITEMS)
-    variables = {k: xr.Variable(d, v, attrs=a) for k, (d, v, a) in coords(spec).items()}
-    data = {}
-    for name, arr in (("a_min", a_min), ("a_max", a_max), ("feasible", feasible)):
-        long_name, units = VARS[name]
-        data[name] = xr.Variable(spec.dims, arr, attrs={"long_name": long_name, "units": units})
-    return xr.Dataset(data, coords=variables, attrs=attributes(spec, layout))
+    layout = sweep_layout(spec, chunk_items or DEFAULT_CHUNK_ITEMS)
+    return layout.dataset({"a_min": a_min, "a_max": a_max, "feasible": feasible})

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxcable.chunks import Axis
 from jaxcable.errors import InputError
 from jaxcable.limits.api import METHODS
 from jaxcable.model.robot import CableRobot, check_in_frame
@@ -54,25 +55,6 @@ RULES = ("towards", "vectors", "sphere", "line")
 #: Items (limit pairs) per chunk: about 50 MB of kernel temporaries in float64, and large
 #: enough that the per-chunk overhead (dispatch, a Zarr write) is under 2% of the work.
 DEFAULT_CHUNK_ITEMS = 1 << 20
-
-
-@dataclasses.dataclass(frozen=True)
-class Axis:
-    """A labelled 1-D coordinate: ``name``, ``values`` (float array) and ``units``."""
-
-    name: str
-    values: np.ndarray
-    units: str
-
-    def __post_init__(self):
-        vals = np.asarray(self.values, dtype=float)
-        if vals.ndim != 1 or vals.size == 0:
-            raise InputError(
-                f"{self.name}: expected a non-empty 1-D array, got {vals.shape}", field=self.name
-            )
-        if not np.all(np.isfinite(vals)):
-            raise InputError(f"{self.name}: values must be finite", field=self.name)
-        object.__setattr__(self, "values", vals)
 
 
 @dataclasses.dataclass(frozen=True)

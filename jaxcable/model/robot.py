@@ -27,6 +27,7 @@ __all__ = [
     "paper_robot",
     "validate_robot",
     "frame_bounds",
+    "robot_dict",
     "check_in_frame",
     "PER_CABLE_FIELDS",
 ]
@@ -276,6 +277,11 @@ def paper_robot(**overrides: Any) -> CableRobot:
             field=sorted(unknown)[0],
         )
     return make_robot(**{**PAPER_DEFAULTS, **overrides})
+
+
+def robot_dict(robot: CableRobot) -> dict:
+    """The robot's fields as plain lists (the ``robot`` attribute of stores)."""
+    return {f.name: np.asarray(getattr(robot, f.name)).tolist() for f in dataclasses.fields(robot)}
 
 
 def frame_bounds(robot: CableRobot) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,10 @@ Third layer (beside :mod:`jaxcable.maps`): imports :mod:`jaxcable.limits` and
 """
 
 from jaxcable.recovery.planner import Mode, Scenario
-from jaxcable.recovery.rollout import LineTrace, line_rollout, simulate
+
+# (The batch function ``rollout`` stays in its module: re-exported here, it would shadow the
+# module ``jaxcable.recovery.rollout`` for ``import ... as``.)
+from jaxcable.recovery.rollout import LineTrace, line_rollout, simulate, simulate_batch
 from jaxcable.recovery.types import PHASES, FailureCase, Phase, Settings, Summary, Trajectory
 
 __all__ = [
@@ -28,4 +31,5 @@ __all__ = [
     "Trajectory",
     "line_rollout",
     "simulate",
+    "simulate_batch",
 ]

@@ -2,35 +2,39 @@ r"""A rollout as labelled data: the :class:`xarray.Dataset` of one recovery's ti
 
 from __future__ import annotations
 
-import dataclasses
-import json
-
 import numpy as np
 
 from jaxcable._version import __version__
+from jaxcable.chunks import encode_attrs
+from jaxcable.model.robot import robot_dict
 
-__all__ = ["trajectory_dataset", "summary_dict"]
+__all__ = ["trajectory_dataset", "summary_dict", "FORMAT"]
+
+FORMAT = "jaxcable-rollout/1"
 
 
-def trajectory_dataset(robot, traj, summary, info: dict | None = None):
-    r"""A rollout (:func:`jaxcable.simulate.simulate`) as a labelled :class:`xarray.Dataset`:
-    dimensions ``time`` [s], ``axis`` (x, y, z) and ``cable`` (1-based, as in the paper); the
-    summary and the case file's text in the attributes. Write it with ``ds.to_zarr(path)``."""
+def trajectory_dataset(robot, traj, summary, info: dict | None = None, case=None):
+    r"""A rollout (:func:`jaxcable.simulate`) as a labelled :class:`xarray.Dataset`: dimensions
+    ``time`` [s], ``axis`` (0, 1, 2 = x, y, z) and ``cable`` (1-based, as in the paper); the
+    failure (``r_fail``, ``v_fail``, ``t_fail``, ``sp``, ``broken`` 1-based) as variables when
+    ``case`` is given; the summary, the robot and the case file's text in the attributes (JSON
+    strings: netCDF holds them). :func:`jaxcable.io.store.write_dataset` writes it."""
     import xarray as xr
 
     from jaxcable.recovery.types import PHASES
 
     m = robot.n_cables
     t = np.asarray(traj.t)
-    # The ``axis`` dimension (x, y, z) has no string coordinate: Zarr v3 has no stable string
-    # dtype; its order is in the attributes.
+    # The ``axis`` dimension (x, y, z) has an integer coordinate: Zarr v3 has no stable
+    # string dtype; the names are in its attributes.
     coords = {
         "time": ("time", t, {"units": "s"}),
         "cable": ("cable", np.arange(1, m + 1), {"long_name": "cable (1-based)"}),
+        "axis": ("axis", np.arange(3), {"long_name": "axis", "flag_meanings": "x y z"}),
     }
 
-    def var(x, dims, units, long_name):
-        return (dims, np.asarray(x), {"units": units, "long_name": long_name})
+    def var(x, dims, units, long_name, **extra):
+        return (dims, np.asarray(x), {"units": units, "long_name": long_name, **extra})
 
     data = {
         "r": var(traj.r, ("time", "axis"), "m", "end-effector position"),
@@ -39,33 +43,40 @@ def trajectory_dataset(robot, traj, summary, info: dict | None = None):
         "a_cmd": var(traj.a_cmd, ("time", "axis"), "m/s^2", "commanded acceleration"),
         "tension": var(traj.tau, ("time", "cable"), "N", "cable tension (plant)"),
         "torque": var(traj.c, ("time", "cable"), "N m", "applied motor torque"),
-        "taut": var(traj.taut, ("time", "cable"), "1", "cable taut"),
+        "taut": var(np.asarray(traj.taut, bool), ("time", "cable"), "1", "cable taut"),
         "phase": var(
-            traj.phase,
+            np.asarray(traj.phase, np.int32),
             ("time",),
             "1",
-            "phase: " + ", ".join(f"{i} {p}" for i, p in enumerate(PHASES)),
+            "phase",
+            flag_values=list(range(len(PHASES))),
+            flag_meanings=" ".join(PHASES),
         ),
         "a_min": var(traj.lo, ("time",), "m/s^2", "lower acceleration limit along the line"),
         "a_max": var(traj.hi, ("time",), "m/s^2", "upper acceleration limit along the line"),
         "v_perp": var(traj.v_perp, ("time",), "m/s", "speed orthogonal to the direction of SP"),
     }
+    if case is not None:
+        data.update(
+            r_fail=var(case.r_fail, ("axis",), "m", "end-effector position at the failure"),
+            v_fail=var(case.v_fail, ("axis",), "m/s", "end-effector velocity at the failure"),
+            sp=var(case.sp, ("axis",), "m", "safe pose"),
+            t_fail=var(case.t_fail, (), "s", "failure time"),
+            broken=var(np.asarray(case.broken, np.int32) + 1, (), "1", "broken cable (1-based)"),
+        )
     attrs = {
-        "format": "jaxcable-rollout/1",
+        "format": FORMAT,
         "jaxcable_version": __version__,
-        "axis": "x, y, z (the 'axis' dimension)",
-        "robot": {
-            f.name: np.asarray(getattr(robot, f.name)).tolist() for f in dataclasses.fields(robot)
-        },
+        "robot": robot_dict(robot),
         "summary": summary_dict(summary),
     }
     for key, value in (info or {}).items():
         attrs[f"case_{key}"] = value
-    return xr.Dataset(data, coords=coords, attrs=json.loads(json.dumps(attrs)))
+    return xr.Dataset(data, coords=coords, attrs=encode_attrs(attrs))
 
 
 def summary_dict(summary) -> dict:
-    r"""A :class:`~jaxcable.simulate.Summary` as plain JSON types (NaN -> None)."""
+    r"""A :class:`~jaxcable.recovery.types.Summary` as plain JSON types (NaN -> None)."""
     out = {}
     for key, value in summary._asdict().items():
         x = np.asarray(value)

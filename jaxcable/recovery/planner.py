@@ -64,6 +64,7 @@ __all__ = [
     "OVERSHOOT",
     "FINAL",
     "line_plan_checked",
+    "line_plan_first",
 ]
 
 
@@ -176,21 +177,8 @@ def line_plan(r, v, sp, t, a0, *, replans=0, scenario=Scenario.FEASIBLE) -> Line
     )
 
 
-def line_plan_checked(
-    limits_fn, r, v, sp, t, *, candidates=10, samples=16, replans=0, scenario=Scenario.FEASIBLE
-) -> tuple[LineState, jax.Array]:
-    r""":func:`line_plan` with the limits test and the search of the module docstring.
-    ``limits_fn(r, d, v) -> (lo, hi)`` gives the limits along ``d`` (NaN where infeasible).
-
-    Candidates: ``a0`` in (the paper's limit at half distance, half of it, 0, the strongest
-    braking at the start), each clipped into the start's limits, times ``candidates`` values of
-    ``T`` spaced geometrically from ``T_bb`` (the bang-bang time of the paper's ``a0``) to three
-    times the longer of ``T_bb`` and the constant-deceleration stop ``2 L / v0``, plus
-    ``T_EXTRA`` (so that starts from rest, where ``T_bb`` is short, get slow laws too). The shortest
-    ``T`` whose law respects the limits at ``samples`` points wins (ties: the earlier ``a0``).
-    Returns ``(state, feasible)``; if no candidate is feasible, the state starts in mode
-    ``BRAKE`` (the acceleration at its lower limit) with the paper's first law kept for
-    reference."""
+def _search(limits_fn, r, v, sp, t, candidates, samples, replans, scenario):
+    """The candidates of :func:`line_plan_checked` and the check of one law."""
     vec = sp - r
     dist = jnp.sqrt(jnp.maximum(mdot(vec, vec), 1e-30))
     d = vec / dist
@@ -213,28 +201,68 @@ def line_plan_checked(
     def check(a_init, T):
         c = quintic(jnp.zeros((), r.dtype), v0, a_init, base.length, T)
         x, xv, xa = quintic_eval(c, frac * T)
-        pts = base.origin[None, :] + x[:, None] * base.d[None, :]
-        lo, hi = jax.vmap(lambda p, s_: limits_fn(p, base.d, s_ * base.d))(pts, xv)
+        # The check is a yes or no: no derivative flows through it (stopping the gradient of
+        # its 16 limit evaluations keeps the derivative programs small: the search's 640 did
+        # not need one).
+        x, xv, xa = (jax.lax.stop_gradient(y) for y in (x, xv, xa))
+        pts = base.origin[None, :] + x[:, None] * jax.lax.stop_gradient(base.d)[None, :]
+        d_check = jax.lax.stop_gradient(base.d)
+        lo, hi = jax.vmap(lambda p, s_: limits_fn(p, d_check, s_ * d_check))(pts, xv)
         ok = jnp.isfinite(lo) & (xa >= lo - 1e-6) & (xa <= hi + 1e-6)
         # A law that passes the SP and comes back is not a stop at the SP (scenario 3).
         ok = ok & (x <= base.length + 1e-6)
         return jnp.all(ok), c
 
+    return base, a0s, Ts, check
+
+
+def _chosen(base, found, coeffs, T):
+    # No admissible law: start braking at the limit (mode BRAKE, the paper's "set equal to the
+    # minimum limit"), then P or the overshoot, rather than the paper's first law.
+    return dataclasses.replace(
+        base,
+        coeffs=jnp.where(found, coeffs, base.coeffs),
+        T=jnp.where(found, T, base.T),
+        mode=jnp.where(found, FOLLOW, BRAKE),
+        scenario=jnp.where(found, base.scenario, jnp.maximum(base.scenario, Scenario.BRAKE_TO_P)),
+    )
+
+
+def line_plan_checked(
+    limits_fn, r, v, sp, t, *, candidates=10, samples=16, replans=0, scenario=Scenario.FEASIBLE
+) -> tuple[LineState, jax.Array]:
+    r""":func:`line_plan` with the limits test and the search of the module docstring.
+    ``limits_fn(r, d, v) -> (lo, hi)`` gives the limits along ``d`` (NaN where infeasible).
+
+    Candidates: ``a0`` in (the paper's limit at half distance, half of it, 0, the strongest
+    braking at the start), each clipped into the start's limits, times ``candidates`` values of
+    ``T`` spaced geometrically from ``T_bb`` (the bang-bang time of the paper's ``a0``) to three
+    times the longer of ``T_bb`` and the constant-deceleration stop ``2 L / v0``, plus
+    ``T_EXTRA`` (so that starts from rest, where ``T_bb`` is short, get slow laws too). The
+    shortest ``T`` whose law respects the limits at ``samples`` points wins (ties: the earlier
+    ``a0``). Returns ``(state, feasible)``; if no candidate is feasible, the state starts in
+    mode ``BRAKE`` (the acceleration at its lower limit) with the paper's first law kept for
+    reference."""
+    base, a0s, Ts, check = _search(limits_fn, r, v, sp, t, candidates, samples, replans, scenario)
     oks, cs = jax.vmap(lambda a: jax.vmap(lambda T: check(a, T))(Ts))(a0s)  # (4, candidates)
     found = jnp.any(oks)
     # Shortest feasible T first, then the earlier a0 (flat index: T-major order).
     flat = jnp.argmax(oks.T.reshape(-1))
     j, i = flat // a0s.shape[0], flat % a0s.shape[0]
-    # No admissible law: start braking at the limit (mode BRAKE, the paper's "set equal to the
-    # minimum limit"), then P or the overshoot, rather than the paper's first law.
-    state = dataclasses.replace(
-        base,
-        coeffs=jnp.where(found, cs[i, j], base.coeffs),
-        T=jnp.where(found, Ts[j], base.T),
-        mode=jnp.where(found, FOLLOW, BRAKE),
-        scenario=jnp.where(found, base.scenario, jnp.maximum(base.scenario, Scenario.BRAKE_TO_P)),
-    )
-    return state, found
+    return _chosen(base, found, cs[i, j], Ts[j]), found
+
+
+def line_plan_first(
+    limits_fn, r, v, sp, t, *, candidates=10, samples=16, replans=0, scenario=Scenario.FEASIBLE
+) -> tuple[LineState, jax.Array]:
+    r"""The first candidate of :func:`line_plan_checked` alone (the paper's law: its ``a0``
+    and its bang-bang ``T``, checked at ``samples`` points): ``(state, ok)``. Where ``ok``,
+    the state is exactly what the full search returns (that law is the shortest ``T`` and the
+    first ``a0``), at 18 limit evaluations instead of 642; the batch rollout runs the full
+    search only where it is not."""
+    base, a0s, Ts, check = _search(limits_fn, r, v, sp, t, candidates, samples, replans, scenario)
+    ok, c = check(a0s[0], Ts[0])
+    return _chosen(base, ok, c, Ts[0]), ok
 
 
 class LineStep(NamedTuple):

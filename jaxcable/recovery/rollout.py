@@ -86,6 +86,7 @@ from jaxcable.recovery.planner import (
     line_advance,
     line_plan,
     line_plan_checked,
+    line_plan_first,
     line_replan,
     line_step,
 )
@@ -225,18 +226,39 @@ def _init(robot, case: FailureCase, settings: Settings):
     zero_i = jnp.zeros((), jnp.int32)
     zero = jnp.zeros((), dtype)
     met = _Metrics(
-        clipped=zero_i, shortfall=zero, saturated=zero_i, demand=zero, excess=zero,
-        violations=zero_i, retight=zero_i, retight_peak=zero, connect_failed=zero_i,
-        infeasible=zero_i, planner_clipped=zero_i, min_tau=jnp.asarray(jnp.inf, dtype),
-        max_tau=jnp.asarray(-jnp.inf, dtype), lcp_res=zero, end_err=nan, end_speed=nan, t_in=nan,
-    )  # fmt: skip
+        clipped=zero_i,
+        shortfall=zero,
+        saturated=zero_i,
+        demand=zero,
+        excess=zero,
+        violations=zero_i,
+        retight=zero_i,
+        retight_peak=zero,
+        connect_failed=zero_i,
+        infeasible=zero_i,
+        planner_clipped=zero_i,
+        min_tau=jnp.asarray(jnp.inf, dtype),
+        max_tau=jnp.asarray(-jnp.inf, dtype),
+        lcp_res=zero,
+        end_err=nan,
+        end_speed=nan,
+        t_in=nan,
+    )
     line0 = line_plan(r_start, case.v_fail, case.sp, zero, jnp.ones((), dtype))
     carry = _Carry(
-        plant=plant0, taut=jnp.ones(m, dtype), r_est=r_start,
-        phase=jnp.asarray(Phase.NOMINAL, jnp.int32), line=line0, t_line=nan, t_hold=nan,
-        hold_target=case.sp, exhausted=jnp.zeros((), bool), timeout=jnp.zeros((), bool),
-        since_retight=jnp.asarray(1 << 20, jnp.int32), met=met,
-    )  # fmt: skip
+        plant=plant0,
+        taut=jnp.ones(m, dtype),
+        r_est=r_start,
+        phase=jnp.asarray(Phase.NOMINAL, jnp.int32),
+        line=line0,
+        t_line=nan,
+        t_hold=nan,
+        hold_target=case.sp,
+        exhausted=jnp.zeros((), bool),
+        timeout=jnp.zeros((), bool),
+        since_retight=jnp.asarray(1 << 20, jnp.int32),
+        met=met,
+    )
     return carry, l0
 
 
@@ -328,16 +350,29 @@ def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
 
     adv, need = _vm(advance)(cases, carry.line, sensed)
 
-    def event(case, s: _Sensed, adv_: LineStep):
+    # Planning in two passes: the paper's law first (18 limit evaluations); the full search
+    # (642) only where that law is not admissible. Where it is, it is what the search returns.
+    def plan_first(case, s: _Sensed):
         lim = _limits_fn(robot, case.broken, settings)
-        first = s.end_connect
-        v_plan = jnp.where(first, s.v_est, 0.0 * s.v_est)
-        plan, _ = line_plan_checked(lim, s.r_est, v_plan, case.sp, t)
-        started = line_advance(plan, s.r_est, s.v_est, t, case.sp, lim, **kwargs)
-        back = line_replan(adv_, plan, t)
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(first, a, b), started, back)
+        v_plan = jnp.where(s.end_connect, s.v_est, 0.0 * s.v_est)
+        return line_plan_first(lim, s.r_est, v_plan, case.sp, t)
 
-    lout = masked_map(event, need, (cases, sensed, adv), adv, block, axis=BATCH)
+    def plan_full(case, s: _Sensed):
+        lim = _limits_fn(robot, case.broken, settings)
+        v_plan = jnp.where(s.end_connect, s.v_est, 0.0 * s.v_est)
+        return line_plan_checked(lim, s.r_est, v_plan, case.sp, t)
+
+    no_plan = (carry.line, jnp.zeros(need.shape, bool))
+    plan, ok = masked_map(plan_first, need, (cases, sensed), no_plan, block, axis=BATCH)
+    plan, _ = masked_map(plan_full, need & ~ok, (cases, sensed), (plan, ok), block, axis=BATCH)
+
+    def event(case, s: _Sensed, adv_: LineStep, plan_: LineState):
+        lim = _limits_fn(robot, case.broken, settings)
+        started = line_advance(plan_, s.r_est, s.v_est, t, case.sp, lim, **kwargs)
+        back = line_replan(adv_, plan_, t)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(s.end_connect, a, b), started, back)
+
+    lout = masked_map(event, need, (cases, sensed, adv, plan), adv, block, axis=BATCH)
 
     def transition(cr: _Carry, s: _Sensed, lo: LineStep) -> _Transition:
         phase = jnp.where(s.end_connect, Phase.LINE, s.phase)
@@ -368,12 +403,13 @@ def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
         ok=jnp.ones((batch,), bool),
         angle=jnp.zeros((batch,), dtype),
     )
+    # Many samples connect at once (failures at one time): larger blocks for this pass.
     conn = masked_map(
         lambda c, s: connect(s.r_est, s.v_est, c.sp, c.broken),
         connecting,
         (cases, sensed),
         default,
-        block,
+        min(8 * block, batch),
         axis=BATCH,
     )
 
@@ -445,8 +481,19 @@ def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
         sub, init, None, length=settings.substeps
     )
 
-    def metrics(case, cr: _Carry, st_, taus_, lo: LineStep, cm: _Command, tr_: _Transition,
-                in_connect, cn_ok, rt, res):  # fmt: skip
+    def metrics(
+        case,
+        cr: _Carry,
+        st_,
+        taus_,
+        lo: LineStep,
+        cm: _Command,
+        tr_: _Transition,
+        in_connect,
+        cn_ok,
+        rt,
+        res,
+    ):
         met = cr.met
         failed_ = t >= case.t_fail
         live_after = failed_ & (jnp.arange(m) != case.broken)
@@ -513,11 +560,19 @@ def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
         return new, None
     nan = jnp.asarray(jnp.nan, dtype)
     out = Trajectory(
-        t=jnp.broadcast_to(t + dt, (batch,)), r=st.r, v=st.v, r_est=sensed.r_est,
-        tau=taus[-1], c=cmd.c, a_cmd=cmd.a, phase=tr.phase,
-        lo=jnp.where(tr.in_line, lout.lo, nan), hi=jnp.where(tr.in_line, lout.hi, nan),
-        v_perp=sensed.v_perp, taut=tauts[-1] > 0,
-    )  # fmt: skip
+        t=jnp.broadcast_to(t + dt, (batch,)),
+        r=st.r,
+        v=st.v,
+        r_est=sensed.r_est,
+        tau=taus[-1],
+        c=cmd.c,
+        a_cmd=cmd.a,
+        phase=tr.phase,
+        lo=jnp.where(tr.in_line, lout.lo, nan),
+        hi=jnp.where(tr.in_line, lout.hi, nan),
+        v_perp=sensed.v_perp,
+        taut=tauts[-1] > 0,
+    )
     return new, out
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxcable.chunks import decode_attr
+
 __all__ = ["map_summary", "margin_summary", "lines_summary", "comparison_markdown", "MARGINS"]
 
 #: Margins [m] by which the frame is grown when looking for the paper's 35 m/s^2.
@@ -18,7 +20,7 @@ PAPER = {"max_without": 35.0, "max_with": 28.0, "envelope_gap": 8.0}
 
 
 def _frame(ds):
-    a = np.asarray(ds.attrs["robot"]["anchors"])
+    a = np.asarray(decode_attr(ds.attrs, "robot")["anchors"])
     return a[:, 0].min(), a[:, 0].max(), a[:, 1].min(), a[:, 1].max()
 
 
@@ -27,7 +29,7 @@ def map_summary(ds) -> dict:
     broken cable's distance from it, the share and area of the feasible plane with
     ``a_min < 0`` (the static stability zone), and the infeasible share."""
     out = {}
-    anchors = np.asarray(ds.attrs["robot"]["anchors"])
+    anchors = np.asarray(decode_attr(ds.attrs, "robot")["anchors"])
     broken = int(ds.attrs.get("broken_cable", 0))
     dx = float(np.diff(ds["x"].values[:2])[0]) if ds.sizes["x"] > 1 else 0.0
     dy = float(np.diff(ds["y"].values[:2])[0]) if ds.sizes["y"] > 1 else 0.0
@@ -283,3 +285,112 @@ def recovery_markdown(runs: dict, fig8: dict) -> str:
 |---|---|---|---|---|
 {fig8_rows}
 """
+
+
+# --------------------------------------------------------------------------- failure studies
+
+#: Speed bands [m/s] of the "where does the previous method fail" breakdown.
+SPEED_BANDS = ((0.0, 1 / 3), (1 / 3, 2 / 3), (2 / 3, 1.0 + 1e-9))
+
+
+def study_summary(ds) -> dict:
+    r"""The README's failure-study numbers from a study dataset (planning coordinate as names,
+    :func:`jaxcable.io.store.open_study`): per variant the shares of clean recoveries, of states
+    that reached the SP, with torque saturation, with a tension shortfall above 0.5 N, with no
+    admissible acceleration on the line, with the replan budget exhausted, and the recovery time
+    p50 / p95 (reached states); and where planning without actuator dynamics fails while
+    planning with them is clean (by broken cable and by speed band, with the reasons)."""
+    names = [str(p) for p in ds["planning"].values]
+    sim = np.asarray(ds.simulated.isel(planning=0).values, bool)
+    speed = np.linalg.norm(np.asarray(ds.v_fail.values), axis=1)[sim]
+    broken = np.asarray(ds.broken.values)[sim]
+
+    def get(name, var):
+        return np.asarray(ds[var].sel(planning=name).values)[sim]
+
+    out = {"states": int(sim.sum()), "variants": {}}
+    for name in names:
+        t = get(name, "recovery_time_s")
+        t = t[np.isfinite(t)]
+        out["variants"][name] = {
+            "clean": float(get(name, "clean").mean()),
+            "reached": float(get(name, "reached_sp").mean()),
+            "torque_saturated": float((get(name, "torque_saturated_steps") > 0).mean()),
+            "tension_shortfall": float((get(name, "tension_shortfall_N") > 0.5).mean()),
+            "line_infeasible": float((get(name, "line_infeasible_steps") > 0).mean()),
+            "replan_exhausted": float(get(name, "replan_exhausted").mean()),
+            "p50": float(np.median(t)) if t.size else None,
+            "p95": float(np.quantile(t, 0.95)) if t.size else None,
+        }
+    if "actuator" in names and "no_actuator" in names:
+        lost = get("actuator", "clean") & ~get("no_actuator", "clean")
+        gained = ~get("actuator", "clean") & get("no_actuator", "clean")
+        reasons = {
+            "torque saturated": get("no_actuator", "torque_saturated_steps") > 0,
+            "tension shortfall": get("no_actuator", "tension_shortfall_N") > 0.5,
+            "no admissible acceleration": get("no_actuator", "line_infeasible_steps") > 0,
+            "SP not reached": ~get("no_actuator", "reached_sp"),
+        }
+        out["previous_fails"] = {
+            "count": int(lost.sum()),
+            "share": float(lost.mean()),
+            "opposite": int(gained.sum()),
+            "reasons": {
+                k: float(v[lost].mean()) if lost.any() else 0.0 for k, v in reasons.items()
+            },
+            "by_cable": {int(c): float(lost[broken == c].mean()) for c in sorted(set(broken))},
+            "by_speed": [
+                (lo, hi, float(lost[(speed >= lo) & (speed < hi)].mean()))
+                for lo, hi in SPEED_BANDS
+                if ((speed >= lo) & (speed < hi)).any()
+            ],
+        }
+    return out
+
+
+def study_markdown(summary: dict, paper_check: dict | None = None) -> str:
+    r"""The README's failure-study block (Markdown) from :func:`study_summary`;
+    ``paper_check``: the paper case run as one state of a study against ``jaxcable simulate``
+    (``{"max_rel_diff": ..., "fields": ...}``)."""
+
+    def pct(x):
+        return "n/a" if x is None else f"{100 * x:.1f} %"
+
+    def sec(x):
+        return "n/a" if x is None else f"{x:.2f} s"
+
+    rows = "\n".join(
+        f"| `{name}` | {pct(v['clean'])} | {pct(v['reached'])} | {pct(v['torque_saturated'])} | "
+        f"{pct(v['tension_shortfall'])} | {pct(v['line_infeasible'])} | "
+        f"{pct(v['replan_exhausted'])} | {sec(v['p50'])} / {sec(v['p95'])} |"
+        for name, v in summary["variants"].items()
+    )
+    text = (
+        f"{summary['states']:,} failure states (`sweeps/failure_study.toml`), each recovered by "
+        "every planning variant on the same plant with actuators; shares of the states:\n\n"
+        "| planning | clean recovery | SP reached | torque saturated | tension shortfall "
+        "> 0.5 N | no admissible acceleration | replans exhausted | recovery time p50 / p95 |\n"
+        "|---|---|---|---|---|---|---|---|\n"
+        f"{rows}\n"
+    )
+    prev = summary.get("previous_fails")
+    if prev:
+        reasons = ", ".join(f"{k} {pct(v)}" for k, v in prev["reasons"].items())
+        cables = ", ".join(f"cable {c}: {pct(v)}" for c, v in prev["by_cable"].items())
+        speeds = ", ".join(
+            f"{lo:.2f}-{min(hi, 1.0):.2f} m/s: {pct(v)}" for lo, hi, v in prev["by_speed"]
+        )
+        text += (
+            f"\nWhere the previous method fails: {prev['count']:,} states ({pct(prev['share'])}) "
+            "recover cleanly when the line and the connecting path are planned with actuator "
+            f"dynamics but not without them ({prev['opposite']:,} the other way round). Among "
+            f"them, without actuator dynamics: {reasons}. By broken cable: {cables}. By speed "
+            f"at the failure: {speeds}.\n"
+        )
+    if paper_check:
+        text += (
+            "\nThe paper case (`sweeps/paper_case.toml`) run as one state of a study gives the "
+            f"summary of `jaxcable simulate` ({paper_check['fields']} metrics, largest relative "
+            f"difference {paper_check['max_rel_diff']:.1e}).\n"
+        )
+    return text

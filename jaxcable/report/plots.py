@@ -10,9 +10,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxcable.chunks import decode_attr
 from jaxcable.errors import PlotError
 
-__all__ = ["select", "plot_maps", "plot_lines", "line_envelope", "plot_dataset", "PlotError"]
+__all__ = [
+    "select",
+    "plot_maps",
+    "plot_lines",
+    "line_envelope",
+    "plot_dataset",
+    "dataset_kind",
+    "plot_rollout",
+    "plot_study_summary",
+    "plot_study_maps",
+    "PLOT_VARS",
+    "PlotError",
+]
 
 _TITLES = {False: "without actuator dynamics", True: "with actuator dynamics"}
 _VAR_LABEL = {"a_max": "maximum acceleration", "a_min": "minimum acceleration"}
@@ -80,9 +93,9 @@ def plot_maps(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
     fig, axes = _new_figure(fig, len(acts), len(variables))
     base = mpl.colormaps["viridis"].with_extremes(bad="0.85")
     x, y = ds["x"].values, ds["y"].values
-    anchors = np.asarray(ds.attrs["robot"]["anchors"])
+    anchors = np.asarray(decode_attr(ds.attrs, "robot")["anchors"])
     broken = int(ds.attrs.get("broken_cable", 0))
-    target = ds.attrs.get("target")
+    target = decode_attr(ds.attrs, "target") if ds.attrs.get("target") else None
     for row, name in enumerate(variables):
         data = ds[name].transpose(..., "x", "y")
         lo, hi = float(np.nanmin(data.values)), float(np.nanmax(data.values))
@@ -193,8 +206,40 @@ def plot_lines(ds, *, sel: dict | None = None, fig=None):
     return fig
 
 
-def plot_dataset(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
-    r"""Draw a sweep the way its geometry suggests: lines for a lines sweep, maps otherwise."""
+#: What ``var`` may be for each kind of dataset (:func:`plot_dataset`).
+PLOT_VARS = {
+    "sweep": ("a_max", "a_min", "both"),
+    "study": ("summary", "clean", "recovery_time"),
+    "rollout": ("panels",),
+}
+
+
+def dataset_kind(ds) -> str:
+    """``"sweep"``, ``"study"`` or ``"rollout"`` from a dataset's ``format`` attribute."""
+    fmt = str(ds.attrs.get("format", ""))
+    for kind in PLOT_VARS:
+        if fmt.startswith(f"jaxcable-{kind}/"):
+            return kind
+    raise PlotError(f"format: not a jaxcable dataset (format {fmt!r})", field="format")
+
+
+def plot_dataset(ds, var: str | None = None, *, sel: dict | None = None, fig=None):
+    r"""Draw a dataset the way its kind suggests: a sweep as maps (Figs. 5-6) or lines
+    (Fig. 7); a study as its summary, or maps of the clean share or the recovery time; a
+    rollout as the panels of Figs. 9, 11-13. ``var`` picks among :data:`PLOT_VARS` (default:
+    the first)."""
+    kind = dataset_kind(ds)
+    var = var or PLOT_VARS[kind][0]
+    if var not in PLOT_VARS[kind]:
+        raise PlotError(
+            f"var: a {kind} dataset draws {list(PLOT_VARS[kind])}, not {var!r}", field="var"
+        )
+    if kind == "rollout":
+        return plot_rollout(ds, fig=fig)
+    if kind == "study":
+        if var == "summary":
+            return plot_study_summary(ds, sel=sel, fig=fig)
+        return plot_study_maps(ds, var, sel=sel, fig=fig)
     if ds.attrs.get("direction_rule") == "line":
         return plot_lines(ds, sel=sel, fig=fig)
     return plot_maps(ds, var, sel=sel, fig=fig)
@@ -266,7 +311,7 @@ def plot_xy(ds, boundary=None, fig=None):
         ax.contour(
             xs, ys, mask.T.astype(float), levels=[0.5], colors="k", linestyles="--", linewidths=1
         )
-    anchors = np.asarray(ds.attrs["robot"]["anchors"])
+    anchors = np.asarray(decode_attr(ds.attrs, "robot")["anchors"])
     broken = int(ds.attrs.get("case_broken_cable", 0))
     for i, a in enumerate(anchors):
         style = (
@@ -275,7 +320,7 @@ def plot_xy(ds, boundary=None, fig=None):
             else dict(marker="s", color="k", s=25)
         )
         ax.scatter([a[0]], [a[1]], clip_on=False, **style)
-    sp = r[-1]
+    sp = ds["sp"].values if "sp" in ds else r[-1]
     ax.scatter([sp[0]], [sp[1]], marker="*", s=150, color="white", edgecolors="k", zorder=4)
     ax.set_aspect("equal")
     ax.set_xlim(anchors[:, 0].min() - 0.05, anchors[:, 0].max() + 0.05)
@@ -301,7 +346,7 @@ def plot_3d(ds, fig=None):
         sel = phase == p
         if sel.any():
             ax.plot(r[sel, 0], r[sel, 1], r[sel, 2], ".", ms=2, color=colour, label=name)
-    anchors = np.asarray(ds.attrs["robot"]["anchors"])
+    anchors = np.asarray(decode_attr(ds.attrs, "robot")["anchors"])
     ax.scatter(anchors[:, 0], anchors[:, 1], anchors[:, 2], color="k", marker="s")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -348,4 +393,163 @@ def plot_pair(left, right, what: str, titles: tuple[str, str], suptitle: str, fi
     for ax in axes[0]:
         ax.set_ylim(min(a for a, _ in lims), max(b for _, b in lims))
     fig.suptitle(suptitle, fontsize=10)
+    return fig
+
+
+def plot_rollout(ds, fig=None):
+    r"""A rollout's panels: the xy trajectory (Fig. 9), the coordinates (Fig. 11), the cable
+    tensions (Fig. 12) and the motor torques (Fig. 13)."""
+    from matplotlib.figure import Figure
+
+    fig = fig or Figure(figsize=(11.5, 7.8), layout="constrained")
+    axes = np.asarray(fig.subplots(2, 2, squeeze=False))
+    sub_xy = fig.add_subfigure(axes[0, 0].get_subplotspec())
+    axes[0, 0].remove()
+    plot_xy(ds, fig=sub_xy)
+    plot_series(ds, "r", "Fig. 11: coordinates (dashed: phase changes)", ax=axes[0, 1])
+    plot_series(ds, "tension", "Fig. 12: cable tensions", ax=axes[1, 0])
+    plot_series(ds, "torque", "Fig. 13: motor torques", ax=axes[1, 1])
+    summary = decode_attr(ds.attrs, "summary") if "summary" in ds.attrs else {}
+    verdict = (
+        "clean recovery"
+        if summary.get("clean")
+        else ("reached the SP, limits hit" if summary.get("reached_sp") else "SP not reached")
+    )
+    fig.suptitle(f"{ds.attrs.get('case_name', 'rollout')}: {verdict}", fontsize=10)
+    return fig
+
+
+# --------------------------------------------------------------------------- failure studies
+
+#: Violation rates drawn per variant: (label, test on the study dataset).
+_RATES = (
+    ("clean recovery", lambda d: d.clean),
+    ("SP reached", lambda d: d.reached_sp),
+    ("torque saturated", lambda d: d.torque_saturated_steps > 0),
+    ("tension shortfall > 0.5 N", lambda d: d.tension_shortfall_N > 0.5),
+    ("no admissible acceleration", lambda d: d.line_infeasible_steps > 0),
+    ("replans exhausted", lambda d: d.replan_exhausted),
+)
+
+
+def _variant_names(ds) -> list[str]:
+    values = ds["planning"].values
+    if values.dtype.kind in "iu":
+        meanings = str(ds["planning"].attrs.get("flag_meanings", "")).split()
+        return [meanings[int(v)] for v in values]
+    return [str(v) for v in values]
+
+
+def _study(ds, sel):
+    ds = select(ds, sel, keep=("planning", "state", "axis"))
+    return ds.where(ds.simulated)
+
+
+def plot_study_summary(ds, *, sel: dict | None = None, fig=None):
+    r"""A study at a glance: per planning variant, the share of states with each outcome
+    (clean recovery, reached, torque saturated, tension shortfall, infeasible line, replans
+    exhausted), and the distribution of the recovery time (clean and reached states)."""
+    ds = _study(ds, sel)
+    names = _variant_names(ds)
+    fig, axes = _new_figure(fig, 2)
+    ax = axes[0, 0]
+    width = 0.8 / len(names)
+    x = np.arange(len(_RATES))
+    n_sim = int(np.asarray(ds.simulated.isel(planning=0).fillna(0).sum()))
+    for i, name in enumerate(names):
+        d = ds.isel(planning=i)
+        rates = [100 * float(np.nanmean(np.asarray(test(d), float))) for _, test in _RATES]
+        bars = ax.bar(x + (i - (len(names) - 1) / 2) * width, rates, width, label=name)
+        ax.bar_label(bars, fmt="%.0f", fontsize=7)
+    ax.set_xticks(x, [label for label, _ in _RATES], rotation=25, ha="right", fontsize=8)
+    ax.set_ylabel("share of the failure states [%]")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=8, title="planning")
+    ax.grid(alpha=0.3, axis="y")
+    ax.set_title(f"outcomes over {n_sim} failure states", fontsize=9)
+    ax = axes[0, 1]
+    times = [np.asarray(ds.recovery_time_s.isel(planning=i)) for i in range(len(names))]
+    finite = np.concatenate([t[np.isfinite(t)] for t in times]) if times else np.array([])
+    bins = np.linspace(0, max(float(finite.max()) if finite.size else 1.0, 1e-3), 40)
+    for name, t in zip(names, times, strict=True):
+        t = t[np.isfinite(t)]
+        label = (
+            f"{name}: p50 {np.median(t):.2f} s, p95 {np.quantile(t, 0.95):.2f} s"
+            if t.size
+            else f"{name}: none reached"
+        )
+        ax.hist(t, bins=bins, histtype="step", lw=1.5, label=label)
+    ax.set_xlabel("recovery time after the failure [s]")
+    ax.set_ylabel("failure states")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title("recovery time (states whose strategy reached the SP)", fontsize=9)
+    fig.suptitle(f"{ds.attrs.get('study_name', 'study')}: failure study", fontsize=10)
+    return fig
+
+
+def plot_study_maps(ds, var: str = "clean", *, sel: dict | None = None, bins=(12, 8), fig=None):
+    r"""Maps over the failure position (x, y; all heights and velocities pooled in each bin),
+    one panel per planning variant (rows) and broken cable (columns): the share of clean
+    recoveries (``var="clean"``) or the median recovery time (``"recovery_time"``). The safe
+    pose of each cable is the white star; empty bins are grey."""
+    import matplotlib as mpl
+
+    ds = _study(ds, sel)
+    names = _variant_names(ds)
+    broken = np.asarray(ds.broken.values)
+    cables = sorted(set(broken.tolist()))
+    anchors = np.asarray(decode_attr(ds.attrs, "robot")["anchors"])
+    lo, hi = anchors[:, :2].min(axis=0), anchors[:, :2].max(axis=0)
+    xe, ye = np.linspace(lo[0], hi[0], bins[0] + 1), np.linspace(lo[1], hi[1], bins[1] + 1)
+    fig, axes = _new_figure(fig, len(cables), len(names))
+    r = np.asarray(ds.r_fail.values)
+    sps = np.asarray(ds.sp.values)
+    if var == "clean":
+        cmap, vmin, vmax, label = mpl.colormaps["RdYlGn"], 0.0, 100.0, "clean recoveries [%]"
+    else:
+        cmap, vmin, vmax, label = mpl.colormaps["viridis"], None, None, "median recovery time [s]"
+    cmap = cmap.with_extremes(bad="0.85")
+    values = []
+    for i in range(len(names)):
+        d = ds.isel(planning=i)
+        v = np.asarray(d.clean, float) * 100 if var == "clean" else np.asarray(d.recovery_time_s)
+        values.append(v)
+    if var != "clean":
+        allv = np.concatenate([v[np.isfinite(v)] for v in values])
+        vmin, vmax = (float(allv.min()), float(allv.max())) if allv.size else (0.0, 1.0)
+    for row, (name, v) in enumerate(zip(names, values, strict=True)):
+        for col, cable in enumerate(cables):
+            ax = axes[row, col]
+            m = (broken == cable) & np.isfinite(v)
+            ix = np.clip(np.digitize(r[m, 0], xe) - 1, 0, bins[0] - 1)
+            iy = np.clip(np.digitize(r[m, 1], ye) - 1, 0, bins[1] - 1)
+            grid = np.full(bins, np.nan)
+            for a in range(bins[0]):
+                for b in range(bins[1]):
+                    cell = v[m][(ix == a) & (iy == b)]
+                    if cell.size:
+                        grid[a, b] = cell.mean() if var == "clean" else np.median(cell)
+            im = ax.pcolormesh(xe, ye, grid.T, cmap=cmap, vmin=vmin, vmax=vmax, shading="flat")
+            sp = sps[np.flatnonzero(broken == cable)[0]]
+            ax.scatter([sp[0]], [sp[1]], marker="*", s=120, color="white", edgecolors="k")
+            ax.scatter(anchors[:, 0], anchors[:, 1], marker="s", s=18, color="k", clip_on=False)
+            ax.scatter(
+                [anchors[cable - 1, 0]],
+                [anchors[cable - 1, 1]],
+                marker="x",
+                s=60,
+                color="red",
+                clip_on=False,
+            )
+            ax.set_aspect("equal")
+            ax.set_title(f"{name}, cable {cable} broken", fontsize=8)
+            if row == len(names) - 1:
+                ax.set_xlabel("x [m]")
+            if col == 0:
+                ax.set_ylabel("y [m]")
+    fig.colorbar(im, ax=axes, label=label, shrink=0.8)
+    fig.suptitle(
+        f"{ds.attrs.get('study_name', 'study')}: {label} over the failure position", fontsize=10
+    )
     return fig

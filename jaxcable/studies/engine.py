@@ -1,0 +1,213 @@
+r"""The study engine: a :class:`~jaxcable.studies.spec.StudySpec` rolled out chunk by chunk.
+
+:func:`study_layout` lays a study out on its labelled dimensions (parameters, ``planning``,
+``state``) and cuts the states into chunks; :func:`iter_study_chunks` rolls each chunk out with
+the batch rollout (:func:`jaxcable.recovery.rollout.simulate_batch`: one compilation per
+planning variant, sharded over the local devices), dispatching the next chunk before the
+current one is copied back; :func:`compute` keeps the results in memory. States outside the
+nominal workspace are not simulated: their places in a chunk are filled with a copy of a state
+that is (the chunk keeps its compiled shape) and their metrics are the fill values (NaN,
+False, -1), flagged by ``simulated``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxcable._version import __version__
+from jaxcable.chunks import Plan, ResultLayout, Variable, plan_chunks
+from jaxcable.model.robot import robot_dict
+from jaxcable.recovery.rollout import simulate_batch
+from jaxcable.recovery.types import PLANNING, Summary
+from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, PARAM_UNITS, StudySpec
+
+__all__ = ["FORMAT", "METRICS", "study_layout", "iter_study_chunks", "compute"]
+
+FORMAT = "jaxcable-study/1"
+
+#: Units of the summary metrics (the variables of a study store).
+_UNITS = {
+    "final_position_error_m": "m",
+    "final_speed_m_s": "m/s",
+    "recovery_time_s": "s",
+    "strategy_time_s": "s",
+    "connecting_path_s": "s",
+    "hold_position_error_m": "m",
+    "hold_speed_m_s": "m/s",
+    "min_live_tension_N": "N",
+    "max_live_tension_N": "N",
+    "max_torque_demand_Nm": "N m",
+    "torque_excess_Nm": "N m",
+    "tension_shortfall_N": "N",
+    "retightening_peak_N": "N",
+}
+_BOOLS = ("reached_sp", "clean", "limits_violated", "connect_timeout", "replan_exhausted")
+#: Every :class:`~jaxcable.recovery.types.Summary` field, and ``simulated``.
+METRICS = (*Summary._fields, "simulated")
+
+
+def _variable(name: str) -> Variable:
+    if name in _BOOLS or name == "simulated":
+        return Variable(np.dtype(bool), False, {"long_name": name.replace("_", " ")})
+    if name.endswith("_steps") or name in ("retightenings", "scenario", "replans"):
+        # -1 where not simulated (no missing_value attribute: readers would mask it to floats).
+        attrs = {"long_name": name.replace("_", " ") + " (-1: not simulated)", "units": "1"}
+        if name == "scenario":
+            attrs["flag_values"] = [1, 2, 3, 4]
+            attrs["flag_meanings"] = "feasible brake_to_p overshoot_and_return stopped_short"
+        return Variable(np.dtype(np.int32), -1, attrs)
+    return Variable(
+        np.dtype(np.float64),
+        np.nan,
+        {"long_name": name.replace("_", " "), "units": _UNITS.get(name, "1")},
+    )
+
+
+def study_layout(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES) -> ResultLayout:
+    r"""The :class:`~jaxcable.chunks.ResultLayout` of a study: the metrics of every state and
+    variant, per-state coordinates (``r_fail``, ``v_fail``, ``t_fail``, ``broken`` 1-based,
+    ``sp``, ``in_workspace``) and chunks of ``chunk_states`` states."""
+    plan = plan_chunks(spec.shape, len(spec.params) + 1, chunk_states)
+    st = spec.states
+    coords = {p.name: ((p.name,), p.values, {"units": PARAM_UNITS[p.name]}) for p in spec.params}
+    coords["planning"] = (
+        ("planning",),
+        np.array([list(PLANNING).index(p) for p in spec.planning], np.int32),
+        {
+            "long_name": "planning variant",
+            "flag_values": list(range(len(PLANNING))),
+            "flag_meanings": " ".join(PLANNING),
+        },
+    )
+    coords["state"] = (("state",), np.arange(st.n), {"long_name": "failure state index"})
+    coords["axis"] = (("axis",), np.arange(3), {"long_name": "axis", "flag_meanings": "x y z"})
+    coords["r_fail"] = (
+        ("state", "axis"),
+        np.asarray(st.r_fail, float),
+        {"units": "m", "long_name": "position at the failure"},
+    )
+    coords["v_fail"] = (
+        ("state", "axis"),
+        np.asarray(st.v_fail, float),
+        {"units": "m/s", "long_name": "velocity at the failure"},
+    )
+    coords["t_fail"] = (
+        ("state",),
+        np.asarray(st.t_fail, float),
+        {"units": "s", "long_name": "failure time"},
+    )
+    coords["broken"] = (
+        ("state",),
+        np.asarray(st.broken, np.int32) + 1,
+        {"long_name": "broken cable (1-based)"},
+    )
+    coords["sp"] = (
+        ("state", "axis"),
+        np.asarray(st.sp, float),
+        {"units": "m", "long_name": "safe pose"},
+    )
+    coords["in_workspace"] = (
+        ("state",),
+        np.asarray(st.in_workspace, bool),
+        {"long_name": "in the nominal (4-cable) workspace"},
+    )
+    static = {
+        k: getattr(spec.settings, k)
+        for k in ("rate", "substeps", "duration", "max_replans", "angles")
+    }
+    floats = {k: float(getattr(spec.settings, k)) for k in PARAM_UNITS if hasattr(spec.settings, k)}
+    attrs = {
+        "title": f"jaxcable failure study: {spec.name}",
+        "study_name": spec.name,
+        "study_description": spec.description,
+        "study_text": spec.text,
+        "study_source": spec.source,
+        "jaxcable_version": __version__,
+        "robot": robot_dict(spec.robot),
+        "settings": {**static, **floats},
+        "safe_poses": {str(b + 1): np.asarray(p).tolist() for b, p in sorted(spec.sp.items())},
+        "planning_variants": list(spec.planning),
+        "units": "SI: m, m/s, s, N, N m",
+    }
+    return ResultLayout(
+        format=FORMAT,
+        fingerprint=spec.fingerprint(),
+        dims=spec.dims,
+        plan=plan,
+        variables={name: _variable(name) for name in METRICS},
+        coords=coords,
+        attrs=attrs,
+    )
+
+
+def _pad(x: np.ndarray, n: int) -> np.ndarray:
+    if len(x) == n:
+        return x
+    return np.concatenate([x, np.repeat(x[-1:], n - len(x), axis=0)])
+
+
+def iter_study_chunks(
+    spec: StudySpec, plan: Plan, chunks: list[int] | None = None, *, devices=None
+) -> Iterator[tuple[int, tuple[slice, ...], dict[str, np.ndarray]]]:
+    r"""Roll out chunks (default: all, in order) and yield ``(k, region, metrics)`` with NumPy
+    arrays of the region's shape. Every chunk is padded to the chunk's number of states, so each
+    planning variant compiles once; memory is bounded by two chunks (no time series)."""
+    chunks = list(range(plan.n_chunks)) if chunks is None else list(chunks)
+    n_outer = len(spec.params)
+    size = plan.chunk[-1]
+    dtype = jnp.result_type(float)
+
+    def dispatch(k):
+        region = plan.region(k)
+        values = {
+            p.name: float(p.values[s.start])
+            for p, s in zip(spec.params, region[:n_outer], strict=True)
+        }
+        planning = spec.planning[region[n_outer].start]
+        states = spec.states.take(np.arange(region[-1].start, region[-1].stop))
+        run = np.flatnonzero(states.in_workspace)
+        if len(run) == 0:
+            return k, region, states, run, None
+        cases = states.take(_pad(run, size)).cases(dtype)
+        robot = jax.tree_util.tree_map(jnp.asarray, spec.robot_at(values))
+        settings = spec.settings_at(planning, values)
+        return k, region, states, run, simulate_batch(robot, cases, settings, devices=devices)
+
+    def collect(pending):
+        k, region, states, run, summary = pending
+        n = states.n
+        shape = tuple(s.stop - s.start for s in region)
+        out = {}
+        for name in METRICS:
+            var = _variable(name)
+            arr = np.full(n, var.fill, var.dtype)
+            if name == "simulated":
+                arr[run] = True
+            elif summary is not None:
+                arr[run] = np.asarray(getattr(summary, name))[: len(run)]
+            out[name] = arr.reshape(shape)
+        return k, region, out
+
+    pending = None
+    for k in chunks:
+        nxt = dispatch(k)
+        if pending is not None:
+            yield collect(pending)
+        pending = nxt
+    if pending is not None:
+        yield collect(pending)
+
+
+def compute(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES, *, devices=None):
+    r"""Roll out a whole study in memory; returns the labelled :class:`xarray.Dataset` (the
+    layout of a store written by :func:`jaxcable.io.store.run_study`)."""
+    layout = study_layout(spec, chunk_states)
+    arrays = layout.empty()
+    for _, region, values in iter_study_chunks(spec, layout.plan, devices=devices):
+        for name, value in values.items():
+            arrays[name][region] = value
+    return layout.dataset(arrays)

@@ -1,0 +1,233 @@
+"""Failure studies: the states (seeded, inside the nominal workspace, flagged outside it), the
+study file, the batch path against single `simulate` runs (every variant, every metric), the
+paper case as a study state, the store (labels, resume after a kill, refusal of another study,
+netCDF), the plots and the CLI."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+import xarray as xr
+import zarr
+
+from jaxcable.errors import ConfigError, StoreError
+from jaxcable.io import load_study, open_study, run_study
+from jaxcable.recovery import simulate
+from jaxcable.recovery.types import planning_settings
+from jaxcable.studies import (
+    Interval,
+    Levels,
+    StateSampling,
+    compute,
+    in_nominal_workspace,
+    quasi_random,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+SWEEPS = ROOT / "sweeps"
+SMALL = SWEEPS / "failure_study_small.toml"
+# Batch and single runs are the same code compiled for other batch sizes: equal to rounding
+# (measured: <= 3e-12 relative on these states).
+RTOL = 1e-9
+
+
+@pytest.fixture(scope="module")
+def small():
+    loaded = load_study(SMALL)
+    return loaded, compute(loaded.spec, loaded.chunk_states)
+
+
+def test_quasi_random_states_are_seeded_and_low_discrepancy():
+    a, b = quasi_random(4096, 8, seed=3), quasi_random(4096, 8, seed=3)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, quasi_random(4096, 8, seed=4))
+    assert a.min() >= 0 and a.max() < 1
+    # Every 1-D projection fills [0, 1) evenly: each of 64 bins holds 64 +- a few points
+    # (uniform random numbers would scatter by +-8).
+    counts = np.stack([np.histogram(a[:, j], bins=64, range=(0, 1))[0] for j in range(8)])
+    assert np.abs(counts - 64).max() <= 3
+    # A continuation starts where the sequence left off.
+    np.testing.assert_array_equal(quasi_random(10, 8, seed=3, start=100), a[100:110])
+
+
+def test_states_lie_in_the_nominal_workspace(paper):
+    sampling = StateSampling(
+        x=Interval(-0.3, 2.7),
+        y=Interval(-0.3, 1.9),
+        z=Levels((0.2, 0.9)),
+        speed=Interval(0.0, 1.0),
+        direction="sphere",
+        time=Levels((0.3,)),
+        broken=(0, 2),
+        count=300,
+        seed=1,
+    )
+    sp = {0: np.array([1.85, 1.0, 0.3]), 2: np.array([0.55, 0.6, 0.3])}
+    states = sampling.generate(paper, sp)
+    assert states.n == 300 and states.in_workspace.all()
+    assert np.asarray(in_nominal_workspace(paper, states.r_fail, states.v_fail)).all()
+    speed = np.linalg.norm(states.v_fail, axis=1)
+    assert speed.max() <= 1.0 + 1e-12 and speed.min() >= 0
+    assert set(states.broken.tolist()) == {0, 2}
+    np.testing.assert_array_equal(states.sp[states.broken == 2][0], sp[2])
+    # The box reaches outside the frame and up to 0.9 m: the rejected candidates are the ones
+    # the intact robot cannot hold (so a box region flags them instead).
+    box = StateSampling(**{**sampling.__dict__, "region": "box"}).generate(paper, sp)
+    assert not box.in_workspace.any() or box.in_workspace.all()  # box: not checked
+    grid = StateSampling(
+        x=Interval(-0.2, 2.6, 8),
+        y=Interval(-0.2, 1.8, 6),
+        z=Levels((0.3,)),
+        speed=Levels((0.5,)),
+        direction=np.array([[1.0, 0, 0]]),
+        time=Levels((0.3,)),
+        broken=(2,),
+        sampling="grid",
+    ).generate(paper, sp)
+    assert grid.n == 48 and 0 < grid.in_workspace.sum() < 48  # flagged, kept
+
+
+def test_study_file(small):
+    loaded, ds = small
+    spec = loaded.spec
+    assert spec.dims == ("planning", "state") and spec.shape == (3, 48)
+    assert sorted(set((spec.states.broken + 1).tolist())) == [1, 2, 3, 4]
+    np.testing.assert_allclose(spec.sp[2], [0.55, 0.6, 0.3])
+    # --set safe_pose.position works as for cases (one point for every broken cable).
+    moved = load_study(SMALL, ["safe_pose.position=[0.7, 0.7, 0.3]", "states.broken=[3]"])
+    np.testing.assert_allclose(moved.spec.states.sp, np.tile([0.7, 0.7, 0.3], (48, 1)))
+    assert set(moved.spec.states.broken.tolist()) == {2}
+    with pytest.raises(ConfigError, match=r"--set safe_pose.position=\[2.3, 1.5, 0.3\].*residual"):
+        load_study(SMALL, ["safe_pose.position=[2.3, 1.5, 0.3]"])
+    with pytest.raises(ConfigError, match=r"--set planning.variants=.*'previous'"):
+        load_study(SMALL, ['planning.variants=["previous"]'])
+
+
+@pytest.mark.parametrize("planning", ["actuator", "no_actuator", "iterative"])
+def test_batch_results_equal_single_simulate_runs(small, planning):
+    loaded, ds = small
+    spec = loaded.spec
+    part = ds.isel(planning=spec.planning.index(planning))
+    settings = planning_settings(spec.settings, planning)
+    cases = spec.states.cases()
+    for i in range(24):  # 24 of the 48 states: all four broken cables
+        case = jax.tree_util.tree_map(lambda x, i=i: x[i], cases)
+        one = jax.device_get(simulate(spec.robot, case, settings)[1])
+        for name, value in one._asdict().items():
+            got = part[name].values[i]
+            if np.asarray(value).dtype.kind == "f":
+                np.testing.assert_allclose(
+                    got, value, rtol=RTOL, atol=1e-12, equal_nan=True, err_msg=f"state {i} {name}"
+                )
+            else:
+                assert got == value, (i, name, got, value)
+
+
+def test_variants_differ_where_the_paper_says(small):
+    _, ds = small
+    act = ds.sel(planning=0)
+    prev = ds.sel(planning=1)
+    # Planning without actuator dynamics asks the motors for more than they give, more often.
+    sat_act = float((act.torque_saturated_steps > 0).mean())
+    sat_prev = float((prev.torque_saturated_steps > 0).mean())
+    assert sat_prev > sat_act + 0.2
+    assert float(act.clean.mean()) > float(prev.clean.mean())
+
+
+def test_paper_case_as_a_study_state_equals_simulate():
+    from jaxcable.report.figures import paper_case_as_study
+
+    check = paper_case_as_study(SWEEPS)
+    assert check["fields"] >= 25 and check["max_rel_diff"] < RTOL
+
+
+def test_study_store_labels_netcdf_and_refusal(small, tmp_path):
+    loaded, mem = small
+    path = tmp_path / "s.zarr"
+    rep = run_study(loaded.spec, path, chunk_states=loaded.chunk_states, progress=False)
+    assert rep.computed == rep.n_chunks == 9
+    ds = open_study(path).load()
+    assert ds.planning.values.tolist() == ["actuator", "no_actuator", "iterative"]
+    for name in ("clean", "recovery_time_s", "scenario", "torque_saturated_steps"):
+        np.testing.assert_array_equal(ds[name].values, mem[name].values, err_msg=name)
+    assert ds.r_fail.dims == ("state", "axis") and ds.sp.dims == ("state", "axis")
+    assert ds.broken.values.min() == 1 and ds.clean.dtype == bool
+    assert ds.scenario.dtype == np.int32
+    # Any xarray reads it without a warning (consolidated), and netCDF holds it.
+    with __import__("warnings").catch_warnings():
+        __import__("warnings").simplefilter("error")
+        raw = xr.open_dataset(path, engine="zarr")
+    assert "chunk_done" not in raw.variables
+    raw.load().to_netcdf(tmp_path / "s.nc")
+    back = xr.open_dataset(tmp_path / "s.nc")
+    np.testing.assert_array_equal(back.clean.values, raw.clean.values)
+    assert json.loads(back.attrs["robot"])["anchors"][2] == [2.4, 1.6, 1.0]
+    # Another study is refused, this one resumed (nothing to do).
+    other = load_study(SMALL, ["states.seed=8"]).spec
+    with pytest.raises(StoreError, match="holds a different study"):
+        run_study(other, path, progress=False)
+    assert run_study(loaded.spec, path, progress=False).computed == 0
+
+
+def test_study_plots(small):
+    from jaxcable.io.store import decode_planning
+    from jaxcable.report.plots import plot_dataset
+
+    _, ds = small
+    ds = decode_planning(ds)
+    assert len(plot_dataset(ds).axes) == 2  # the outcome summary
+    fig = plot_dataset(ds, "clean")
+    assert len(fig.axes) == 3 * 4 + 1  # variants x cables, and the colour bar
+    assert len(plot_dataset(ds, "recovery_time").axes) == 13
+
+
+def _done(path):
+    try:
+        record = path / "_jaxcable" / "chunk_done"
+        return int(np.asarray(zarr.open_array(str(record), mode="r")[...]).sum())
+    except Exception:  # noqa: BLE001 - not created yet
+        return 0
+
+
+@pytest.mark.slow
+def test_killed_study_resumes_to_an_identical_store(tmp_path):
+    # One variant, 96 states: 6 chunks of 16 (one compilation, shared through the cache).
+    args = [
+        sys.executable,
+        "-m",
+        "jaxcable.cli",
+        "study",
+        str(SMALL),
+        "--no-progress",
+        "--set",
+        'planning.variants=["actuator"]',
+        "--set",
+        "states.count=96",
+    ]
+    ref = tmp_path / "ref.zarr"
+    out = subprocess.run([*args, "--out", str(ref)], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    path = tmp_path / "s.zarr"
+    proc = subprocess.Popen(
+        [*args, "--out", str(path)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    deadline = time.time() + 300
+    while _done(path) < 2 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)  # a hard interruption: no clean-up runs
+    proc.wait()
+    done = _done(path)
+    assert 2 <= done < 6, f"the study was not interrupted mid-way ({done} chunks done)"
+    with pytest.raises(StoreError, match="incomplete study"):
+        open_study(path)
+    out = subprocess.run([*args, "--out", str(path)], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert f"{done} already present (resumed)" in out.stdout
+    a, b = open_study(path).load(), open_study(ref).load()
+    xr.testing.assert_identical(a, b)  # values, coordinates and attributes
