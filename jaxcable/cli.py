@@ -7,6 +7,10 @@ Subcommands (``jaxcable COMMAND --help`` for each):
 * ``study STUDY --out STORE``: a failure study (many failure states, the planning variants)
   into a resumable Zarr store.
 * ``simulate CASE``: the recovery end to end for one failure case (summary, time series).
+* ``tune TUNE --out DIR``: tune safe poses, actuator or strategy floats by gradients, judged
+  on held-out failure states.
+* ``sensitivity SENS --out DIR``: elasticities of the recovery metrics, checked by finite
+  differences.
 * ``plot STORE --out FILE``: a sweep, study or rollout store drawn into an image.
 * ``figures``: regenerate ``figures/*.png`` and the README's paper comparisons.
 * ``info``: versions, JAX backend and devices, float64, the compilation cache.
@@ -62,7 +66,8 @@ def _exit_interrupted() -> None:
     no XLA thread still running a dispatched chunk can crash the exit (the segfaults of 0.1),
     and a store keeps every chunk recorded as done (the one in flight is computed again)."""
     hint = _RESUME["hint"]
-    msg = "jaxcable: interrupted" + (f"; {hint}" if hint else "; nothing was written")
+    # On a new line: after the terminal's "^C", or a line the signal cut short.
+    msg = "\njaxcable: interrupted" + (f"; {hint}" if hint else "; nothing was written")
     with contextlib.suppress(Exception):
         sys.stdout.flush()
     with contextlib.suppress(Exception):
@@ -217,6 +222,37 @@ def _parser() -> argparse.ArgumentParser:
     )
     _add_progress(st)
 
+    for name, helptext, desc, example in (
+        (
+            "tune",
+            "tune a design (safe poses, actuators, gains) by gradients",
+            "Minimise the smooth recovery cost of a tuning file (docs/design.md) over its design "
+            "variables by L-BFGS-B with forward-mode gradients through the batch rollout; "
+            "every iterate into DIR/history.jsonl (interrupted, the same command resumes), "
+            "then the initial and final designs judged on held-out failure states by full "
+            "rollouts into DIR/result.json.",
+            "optimizer.maxiter=5",
+        ),
+        (
+            "sensitivity",
+            "elasticities of the recovery metrics w.r.t. every parameter",
+            "Elasticities d log metric / d log param of the recovery metrics over a batch of "
+            "failure states (docs/design.md) by forward-mode Jacobians, each beside a central "
+            "finite difference: DIR/sensitivity.csv, .md, .json and a tornado plot.",
+            "states.count=16",
+        ),
+    ):
+        dp = sub.add_parser(name, parents=[common], help=helptext, description=desc)
+        dp.add_argument("config", metavar="FILE", help=f"{name} TOML file (sweeps/*.toml)")
+        dp.add_argument("--out", required=True, metavar="DIR", help="output folder")
+        dp.add_argument(
+            "--overwrite",
+            action="store_true",
+            help="replace a jaxcable run folder of another file (never any other file)",
+        )
+        _add_set(dp, name, example)
+        _add_progress(dp)
+
     pl = sub.add_parser(
         "plot",
         parents=[common],
@@ -233,8 +269,8 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument(
         "--var",
         default=None,
-        help="sweeps: a_max (Fig. 5, default), a_min (Fig. 6) or both; studies: summary "
-        "(default), clean or recovery_time",
+        help="sweeps: a_max (Fig. 5, default), a_min (Fig. 6), both, or a derivative "
+        "(d_a_max_d_rho, ...); studies: summary (default), clean or recovery_time",
     )
     pl.add_argument(
         "--sel",
@@ -571,6 +607,62 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
+def _tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import json
+
+    from jaxcable.io.design_file import load_tune
+    from jaxcable.io.design_runs import check_run_dir, run_tune
+
+    with _reading(args.config):
+        spec = load_tune(args.config, args.overrides)
+    check_run_dir(args.out, "tune", spec.text, overwrite=args.overwrite)
+    _RESUME["hint"] = f"every iterate is kept in {args.out}; run the same command to resume"
+    result = run_tune(spec, args.out, overwrite=args.overwrite)
+    held = result["held_out"]
+
+    def verdict(h):
+        return (
+            f"clean {100 * h['clean_share']:.1f} %, recovery time p50 "
+            f"{h['recovery_time_p50_s']:.3f} s / p95 {h['recovery_time_p95_s']:.3f} s"
+        )
+
+    print(json.dumps({k: result[k] for k in ("params_initial", "params_final")}))
+    print(
+        f"{spec.name}: objective {result['objective_initial']:.6g} -> "
+        f"{result['objective_final']:.6g} in {result['iterations']} iterations; held-out "
+        f"({held['final']['states']} states): initial {verdict(held['initial'])}; final "
+        f"{verdict(held['final'])}; {args.out}/result.json",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _sensitivity(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from jaxcable.io.design_file import load_sensitivity
+    from jaxcable.io.design_runs import check_run_dir, run_sensitivity, sensitivity_markdown
+    from jaxcable.report.plots import plot_tornado
+
+    with _reading(args.config):
+        sf = load_sensitivity(args.config, args.overrides)
+    check_run_dir(args.out, "sensitivity", sf.study.text, overwrite=args.overwrite)
+
+    def say(msg):
+        if _progress(args):
+            print(msg, file=sys.stderr, flush=True)
+
+    sens = run_sensitivity(sf, args.out, overwrite=args.overwrite, progress=say)
+    plot_tornado(sens).savefig(Path(args.out) / "tornado.png", dpi=120)
+    print(sensitivity_markdown(sens, top=5))
+    bad = int((~sens.agree).sum())
+    print(
+        f"{sf.study.name}: {len(sens.params)} parameters x {len(sens.metrics)} metrics; "
+        f"{bad} elasticit{'y' if bad == 1 else 'ies'} disagree with the finite difference; "
+        f"{args.out}/sensitivity.csv, tornado.png",
+        file=sys.stderr,
+    )
+    return 0
+
+
 def _indices(parser, text: str, n: int) -> list[int]:
     if not text.strip():
         return []
@@ -777,6 +869,8 @@ COMMANDS = {
     "limits": _limits,
     "sweep": _sweep,
     "study": _study,
+    "tune": _tune,
+    "sensitivity": _sensitivity,
     "plot": _plot,
     "simulate": _simulate,
     "figures": _figures,

@@ -124,13 +124,22 @@ def test_zero_direction_is_infeasible_nan(paper):
     assert not bool(lim.feasible) and np.isnan(lim.a_min)
 
 
-def test_gradients_stay_finite_at_bad_samples(paper):
-    def f(r):
+def test_gradients_at_bad_samples_are_nan_and_masking_works_in_forward_mode(paper):
+    # On an anchor: infeasible. Its derivative is NaN, not a silent 0 (docs/design.md).
+    def a_max(r):
+        return jc.accel_limits(paper, r, np.array([1.0, 0.0, 0.0]), broken=2).a_max
+
+    def masked(r):
         lim = jc.accel_limits(paper, r, np.array([1.0, 0.0, 0.0]), broken=2)
         return jnp.where(lim.feasible, lim.a_max, 0.0)
 
-    g = jax.grad(f)(paper.anchors[0])
-    assert np.all(np.isfinite(g))
+    bad, good = paper.anchors[0], jnp.array([1.0, 0.8, 0.3])
+    assert np.all(np.isnan(jax.grad(a_max)(bad))) and np.all(np.isnan(jax.jacfwd(a_max)(bad)))
+    assert np.all(np.isfinite(jax.grad(a_max)(good)))
+    # Forward mode: a masked-out sample contributes 0. Reverse mode cannot tell a masked
+    # sample from a used one (0 * NaN): it stays NaN (drop such samples by indexing instead).
+    assert np.all(jax.jacfwd(masked)(bad) == 0.0)
+    assert np.all(np.isnan(jax.grad(masked)(bad)))
 
 
 def test_broken_out_of_range_is_a_clear_error(paper):

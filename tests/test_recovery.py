@@ -500,31 +500,6 @@ def test_readme_recovery_comparison_matches(recovery):
         assert (ROOT / "figures" / f"{name}.png").stat().st_size > 20_000, name
 
 
-def test_grad_through_the_rollout_matches_finite_differences(paper_run):
-    robot, case, settings, _, _ = paper_run
-    settings = dataclasses.replace(settings, duration=1.6)  # the hold starts at about 1.4 s
-    h = 1e-6
-
-    def outputs(sp, mass, rho):
-        rob = robot.replace(mass=mass, rho=rho)
-        r = sim(rob, dataclasses.replace(case, sp=sp), settings)[0].r
-        return jnp.concatenate([r[900, 1:2], r[-1]])  # y mid-line, and the final position
-
-    args = (case.sp, robot.mass, robot.rho)
-    # Forward mode (as the tuning and sensitivity tools use it: few parameters, a long
-    # rollout); reverse mode is tested on the event machinery in tests/test_batching.py.
-    jac = jax.jacfwd(outputs, argnums=(0, 1, 2))(*args)
-    for i in range(3):
-        e = jnp.zeros(3).at[i].set(h)
-        fd = (outputs(case.sp + e, *args[1:])[0] - outputs(case.sp - e, *args[1:])[0]) / (2 * h)
-        np.testing.assert_allclose(jac[0][0, i], fd, rtol=1e-5, atol=1e-8)
-    hi, lo = outputs(args[0], robot.mass + h, args[2]), outputs(args[0], robot.mass - h, args[2])
-    np.testing.assert_allclose(jac[1][0], (hi[0] - lo[0]) / (2 * h), rtol=1e-5, atol=1e-8)
-    assert jac[2].shape == (4, 4) and np.all(np.isfinite(np.asarray(jac[2])))
-    # Holding at the SP (0.2 s into the PD hold, still settling): d r_final / d sp -> identity.
-    np.testing.assert_allclose(jac[0][1:], np.eye(3), atol=1e-3)
-
-
 # ------------------------------------------------------------------ files and CLI
 
 

@@ -441,8 +441,7 @@ def write_dataset(ds, path: str | Path, *, overwrite: bool = False) -> None:
 
 def _sweep_chunks(spec: SweepSpec, devices) -> Callable:
     def compute(layout: ResultLayout, todo: list[int]) -> Iterator:
-        for k, region, (lo, hi, ok) in iter_chunks(spec, layout.plan, todo, devices=devices):
-            yield k, region, {"a_min": lo, "a_max": hi, "feasible": ok}
+        yield from iter_chunks(spec, layout.plan, todo, devices=devices)
 
     return compute
 

@@ -48,6 +48,7 @@ _TOP = (
     "motion",
     "variant",
     "params",
+    "derivatives",
     "run",
 )
 
@@ -183,6 +184,18 @@ def sweep_from_dict(
     if "speed" in ptab and "speed" in motion:
         raise source.error(("params", "speed"), "speed is both fixed in [motion] and swept here")
 
+    dtab = table(data, "derivatives", ("params",), source)
+    derivatives = dtab.get("params", [])
+    if not (
+        isinstance(derivatives, list)
+        and all(isinstance(d, str) and d in PARAM_UNITS for d in derivatives)
+        and len(set(derivatives)) == len(derivatives)
+    ):
+        raise source.error(
+            ("derivatives", "params"),
+            f"expected distinct names among {list(PARAM_UNITS)}, got {derivatives!r}",
+        )
+
     run = table(data, "run", ("chunk_items",), source)
     chunk_items = run.get("chunk_items", DEFAULT_CHUNK_ITEMS)
     if isinstance(chunk_items, bool) or not isinstance(chunk_items, int) or chunk_items < 1:
@@ -212,6 +225,7 @@ def sweep_from_dict(
             params=params,
             actuator=tuple(act),
             method=method,
+            derivatives=tuple(derivatives),
             name=data.get("name", Path(source.path).stem),
             description=data.get("description", ""),
             text=text,

@@ -194,4 +194,24 @@ def accel_limits(
         shrink=float(shrink),
         intact=intact,
     )
-    return Limits(*(x.reshape(batch) for x in out))
+    a_min, a_max, ok = out
+    poison = _nan_derivative(robot, flat, ok)
+    return Limits(*(x.reshape(batch) for x in (a_min + poison, a_max + poison, ok)))
+
+
+def _nan_derivative(robot, flat, ok) -> jax.Array:
+    r"""0 where feasible, NaN where not, with a NaN derivative w.r.t. every input there
+    (forward and reverse mode): an infeasible limit is a NaN constant, and its derivative,
+    0 by the kernels' masking, would be a silent lie. ``coef * 0 * input`` carries it (XLA
+    does not fold ``0 * x``: IEEE), with ``coef`` 0 where feasible (exact values, zero
+    derivative) and NaN where not. In reverse mode a masked-out infeasible sample
+    (``where(feasible, a, 0)``) still gives NaN: drop such samples by indexing, or use
+    forward mode (``jax.jacfwd``), where masking works."""
+
+    def null(x):
+        return 0.0 * jnp.where(jnp.isfinite(x), x, 0.0)
+
+    zero = sum(jnp.sum(null(leaf)) for leaf in jax.tree_util.tree_leaves(robot))
+    zero = zero + sum(jnp.sum(null(x), axis=-1) for x in flat)
+    coef = jnp.where(ok, jnp.zeros((), zero.dtype), jnp.asarray(jnp.nan, zero.dtype))
+    return coef * zero

@@ -1,6 +1,7 @@
 r"""Sweep results as labelled data: the :class:`xarray.Dataset` layout of a sweep.
 
-Data variables ``a_min``, ``a_max`` [m/s^2] and ``feasible`` over the spec's dimensions,
+Data variables ``a_min``, ``a_max`` [m/s^2] and ``feasible`` over the spec's dimensions (and
+``d_a_min_d_<p>``, ``d_a_max_d_<p>`` for the spec's ``derivatives``),
 coordinates in SI units, and attributes with the robot, the sweep file's text, the package
 version and a fingerprint of the sweep (nested values as JSON strings, which netCDF holds:
 :func:`jaxcable.chunks.decode_attr` reads them back). :func:`jaxcable.maps.engine.compute`
@@ -13,7 +14,7 @@ import numpy as np
 
 from jaxcable._version import __version__
 from jaxcable.chunks import ResultLayout, Variable, plan_chunks
-from jaxcable.maps.spec import DEFAULT_CHUNK_ITEMS, PARAM_UNITS, SweepSpec
+from jaxcable.maps.spec import DEFAULT_CHUNK_ITEMS, PARAM_UNITS, SweepSpec, derivative_name
 from jaxcable.model.robot import robot_dict
 
 __all__ = ["FORMAT", "VARS", "sweep_layout", "coords", "dataset_from_arrays"]
@@ -61,6 +62,16 @@ def sweep_layout(spec: SweepSpec, chunk_items: int = DEFAULT_CHUNK_ITEMS) -> Res
         )
         for name, (long_name, units) in VARS.items()
     }
+    for p in spec.derivatives:
+        for limit in ("a_min", "a_max"):
+            variables[derivative_name(limit, p)] = Variable(
+                dtype=spec.dtype,
+                fill=np.nan,
+                attrs={
+                    "long_name": f"d {limit} / d {p} (forward mode; NaN where infeasible)",
+                    "units": f"m/s^2 per {PARAM_UNITS[p]}",
+                },
+            )
     attrs = {
         "title": f"jaxcable acceleration limits: {spec.name}",
         "sweep_name": spec.name,
@@ -88,7 +99,8 @@ def sweep_layout(spec: SweepSpec, chunk_items: int = DEFAULT_CHUNK_ITEMS) -> Res
     )
 
 
-def dataset_from_arrays(spec: SweepSpec, a_min, a_max, feasible, *, chunk_items=None):
-    r"""A labelled :class:`xarray.Dataset` from full result arrays of ``spec.shape``."""
+def dataset_from_arrays(spec: SweepSpec, a_min, a_max, feasible, *, chunk_items=None, **more):
+    r"""A labelled :class:`xarray.Dataset` from full result arrays of ``spec.shape``
+    (``more``: the derivative variables, by name)."""
     layout = sweep_layout(spec, chunk_items or DEFAULT_CHUNK_ITEMS)
-    return layout.dataset({"a_min": a_min, "a_max": a_max, "feasible": feasible})
+    return layout.dataset({"a_min": a_min, "a_max": a_max, "feasible": feasible, **more})

@@ -28,7 +28,7 @@ import numpy as np
 from jaxcable.chunks import Plan, plan_chunks
 from jaxcable.limits.api import limits_kernel
 from jaxcable.maps.dataset import dataset_from_arrays
-from jaxcable.maps.spec import DEFAULT_CHUNK_ITEMS, SweepSpec
+from jaxcable.maps.spec import DEFAULT_CHUNK_ITEMS, SweepSpec, derivative_name
 from jaxcable.model.robot import PER_CABLE_FIELDS
 from jaxcable.parallel import batch_mesh, pad_to
 
@@ -69,7 +69,15 @@ def _points(rule: str, arrays, target):
 
 @partial(
     jax.jit,
-    static_argnames=("rule", "param_names", "broken", "actuator", "method", "sharding"),
+    static_argnames=(
+        "rule",
+        "param_names",
+        "broken",
+        "actuator",
+        "method",
+        "sharding",
+        "derivatives",
+    ),
 )
 def _chunk_kernel(
     robot,
@@ -84,8 +92,11 @@ def _chunk_kernel(
     actuator,
     method,
     sharding,
+    derivatives=(),
 ):
-    r"""Limits over one chunk's geometry block for one set of parameter values."""
+    r"""Limits over one chunk's geometry block for one set of parameter values; with
+    ``derivatives``, also ``d a / d p`` for those parameters (one forward-mode Jacobian: a
+    tangent per parameter, robot fields moved for every cable at once)."""
     changes = {}
     for name, value in zip(param_names, param_values, strict=True):
         if name == "speed":
@@ -93,13 +104,45 @@ def _chunk_kernel(
         else:
             changes[name] = value
     if changes:
-        m = robot.n_cables
-        robot = robot.replace(
-            **{
-                k: (jnp.broadcast_to(v, (m,)) if k in PER_CABLE_FIELDS else v)
-                for k, v in changes.items()
-            }
-        )
+        robot = _with(robot, changes)
+    if derivatives:
+
+        def limits_at(delta):
+            moved = {p: getattr(robot, p) + delta[i] for i, p in enumerate(derivatives)}
+            sp = moved.pop("speed", speed) if "speed" in derivatives else speed
+            rob = _with(robot, moved) if moved else robot
+            lo, hi, ok = _limits_block(
+                rob, arrays, target, sp, rule, broken, actuator, method, sharding
+            )
+            # Where infeasible the limits are NaN constants: make their derivative NaN too,
+            # not the 0 of the kernels' masking (a coefficient NaN there, 0 elsewhere).
+            coef = jnp.where(ok, 0.0, jnp.nan)
+            lo = lo + coef * (0.0 * jnp.where(jnp.isfinite(lo), lo, 0.0))
+            hi = hi + coef * (0.0 * jnp.where(jnp.isfinite(hi), hi, 0.0))
+            return (lo, hi), (lo, hi, ok)
+
+        zero = jnp.zeros(len(derivatives), robot.anchors.dtype)
+        jac, out = jax.jacfwd(limits_at, has_aux=True)(zero)
+        result = {"a_min": out[0], "a_max": out[1], "feasible": out[2]}
+        for i, p in enumerate(derivatives):
+            result[derivative_name("a_min", p)] = jac[0][..., i]
+            result[derivative_name("a_max", p)] = jac[1][..., i]
+        return result
+    out = _limits_block(robot, arrays, target, speed, rule, broken, actuator, method, sharding)
+    return {"a_min": out[0], "a_max": out[1], "feasible": out[2]}
+
+
+def _with(robot, changes):
+    m = robot.n_cables
+    return robot.replace(
+        **{
+            k: (jnp.broadcast_to(v, (m,)) if k in PER_CABLE_FIELDS else v)
+            for k, v in changes.items()
+        }
+    )
+
+
+def _limits_block(robot, arrays, target, speed, rule, broken, actuator, method, sharding):
     r, d = _points(rule, arrays, target)
     block = r.shape[:-1]
     n = math.prod(block)
@@ -145,8 +188,9 @@ def iter_chunks(
     *,
     devices=None,
 ) -> Iterator[tuple[int, tuple[slice, ...], tuple[np.ndarray, np.ndarray, np.ndarray]]]:
-    r"""Evaluate chunks (default: all, in order) and yield ``(k, region, (a_min, a_max,
-    feasible))`` with NumPy arrays of the region's shape.
+    r"""Evaluate chunks (default: all, in order) and yield ``(k, region, values)``:
+    ``values`` maps ``a_min``, ``a_max``, ``feasible`` (and the derivative variables of
+    ``spec.derivatives``) to NumPy arrays of the region's shape.
 
     Every chunk is padded to the full chunk shape, so each variant compiles once; the next
     chunk is dispatched before the current one is copied back, so host work (writing) overlaps
@@ -184,6 +228,7 @@ def iter_chunks(
             actuator=bool(spec.actuator[outer[-1].start]),
             method=spec.method,
             sharding=sharding,
+            derivatives=tuple(spec.derivatives),
         )
         return k, region, out
 
@@ -201,16 +246,18 @@ def _collect(pending, n_outer):
     k, region, out = pending
     inner = tuple(slice(0, s.stop - s.start) for s in region[n_outer:])
     shape = tuple(s.stop - s.start for s in region)
-    return k, region, tuple(np.asarray(x)[inner].reshape(shape) for x in out)
+    return k, region, {name: np.asarray(x)[inner].reshape(shape) for name, x in out.items()}
 
 
 def compute(spec: SweepSpec, chunk_items: int = DEFAULT_CHUNK_ITEMS, *, devices=None):
     r"""Evaluate a whole sweep in memory; returns the labelled :class:`xarray.Dataset` (the
     same layout and attributes as a store written by :func:`jaxcable.store.run_sweep`)."""
     layout = plan(spec, chunk_items)
-    a_min = np.full(layout.shape, np.nan, spec.dtype)
-    a_max = np.full(layout.shape, np.nan, spec.dtype)
-    feasible = np.zeros(layout.shape, bool)
-    for _, region, (lo, hi, ok) in iter_chunks(spec, layout, devices=devices):
-        a_min[region], a_max[region], feasible[region] = lo, hi, ok
-    return dataset_from_arrays(spec, a_min, a_max, feasible, chunk_items=chunk_items)
+    arrays: dict[str, np.ndarray] = {}
+    for _, region, values in iter_chunks(spec, layout, devices=devices):
+        for name, value in values.items():
+            if name not in arrays:
+                fill = False if name == "feasible" else np.nan
+                arrays[name] = np.full(layout.shape, fill, value.dtype)
+            arrays[name][region] = value
+    return dataset_from_arrays(spec, chunk_items=chunk_items, **arrays)

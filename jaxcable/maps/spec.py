@@ -36,6 +36,7 @@ __all__ = [
     "line_directions",
     "PARAM_UNITS",
     "RULES",
+    "derivative_name",
     "DEFAULT_CHUNK_ITEMS",
 ]
 
@@ -52,6 +53,13 @@ PARAM_UNITS = {
     "speed": "m/s",
 }
 RULES = ("towards", "vectors", "sphere", "line")
+
+
+def derivative_name(limit: str, param: str) -> str:
+    """The store variable of ``d limit / d param``: ``d_a_min_d_rho``."""
+    return f"d_{limit}_d_{param}"
+
+
 #: Items (limit pairs) per chunk: about 50 MB of kernel temporaries in float64, and large
 #: enough that the per-chunk overhead (dispatch, a Zarr write) is under 2% of the work.
 DEFAULT_CHUNK_ITEMS = 1 << 20
@@ -74,6 +82,9 @@ class SweepSpec:
         params: extra dimensions (names from :data:`PARAM_UNITS`), outermost first.
         actuator: the variants evaluated (the ``actuator`` dimension).
         method: ``"exact"`` or ``"iterative"`` (:func:`jaxcable.accel_limits`).
+        derivatives: parameters (names from :data:`PARAM_UNITS`) whose derivatives
+            ``d a_min / d p`` and ``d a_max / d p`` are computed too (forward mode; robot
+            fields for every cable at once), stored as :func:`derivative_name` variables.
         name, description, text, source: labels and the sweep file's text and path.
     """
 
@@ -88,6 +99,7 @@ class SweepSpec:
     params: tuple[Axis, ...] = ()
     actuator: tuple[bool, ...] = (False, True)
     method: str = "exact"
+    derivatives: tuple[str, ...] = ()
     name: str = "sweep"
     description: str = ""
     text: str = ""
@@ -109,6 +121,13 @@ class SweepSpec:
                 raise bad("broken", f"{m} cables minus one leave {m - 1}; the limits need 3")
         if self.rule not in RULES:
             raise bad("rule", f"expected one of {RULES}, got {self.rule!r}")
+        derivs = list(self.derivatives)
+        unknown = [d for d in derivs if d not in PARAM_UNITS]
+        if unknown or len(set(derivs)) != len(derivs):
+            raise bad(
+                "derivatives",
+                f"expected distinct names among {list(PARAM_UNITS)}, got {derivs}",
+            )
         if self.method not in METHODS or self.method == "zonotope":
             raise bad("method", f"expected 'exact' or 'iterative', got {self.method!r}")
         names = [a.name for a in self.axes]
@@ -207,6 +226,7 @@ class SweepSpec:
                     self.dims,
                     list(self.shape),
                     self.speed,
+                    list(self.derivatives),
                 ]
             ).encode()
         )

@@ -137,6 +137,16 @@ SHORTFALL_TOL = 0.5
 RETIGHT_WINDOW_S = 0.02
 
 
+class _BatchLast(NamedTuple):
+    """The fields of a batch of :class:`FailureCase` with the batch axis last."""
+
+    r_fail: jax.Array
+    v_fail: jax.Array
+    t_fail: jax.Array
+    sp: jax.Array
+    broken: jax.Array
+
+
 class _Metrics(NamedTuple):
     clipped: jax.Array  # control steps after the failure with commanded tensions clipped
     shortfall: jax.Array  # largest force the clipped tensions missed [N]
@@ -155,6 +165,11 @@ class _Metrics(NamedTuple):
     end_err: jax.Array  # at the end of the strategy (the line) [m]
     end_speed: jax.Array  # [m/s]
     t_in: jax.Array  # start of the current stay within the tolerance of the SP [s] (NaN)
+    # The smooth costs (time integrals after the failure; jaxcable.design.objectives).
+    j_track: jax.Array  # int |r - sp|^2 dt [m^2 s]
+    j_torque: jax.Array  # int sum_live (demand beyond [c_min, c_max])^2 dt [N^2 m^2 s]
+    j_short: jax.Array  # int (tension shortfall)^2 dt [N^2 s]
+    j_slack: jax.Array  # int sum_live (tau_min - tau)_+^2 dt, plant tensions [N^2 s]
 
 
 class _Carry(NamedTuple):
@@ -174,7 +189,7 @@ class _Carry(NamedTuple):
 
 def _distribute(robot, r, a, alive):
     r"""Tensions for the force ``m (a - g)`` closest to the middle of the bounds (live cables):
-    ``(tau unclipped, tau clipped, force shortfall [N])``."""
+    ``(tau unclipped, tau clipped, force shortfall [N], its square [N^2])``."""
     u, _ = unit_vectors(robot.anchors, r)  # rows: the columns of S (eq. 1)
     mid = 0.5 * (robot.tau_min + robot.tau_max) * alive
     w = robot.mass * (a - robot.gravity)
@@ -183,7 +198,9 @@ def _distribute(robot, r, a, alive):
     lo, hi = robot.tau_min * alive, robot.tau_max * alive
     clipped = jnp.clip(tau, lo, hi)
     short = w - vecmat(clipped * alive, u)
-    return tau, clipped, jnp.sqrt(mdot(short, short))
+    sq = mdot(short, short)
+    # A sqrt whose derivative at 0 is 0, not 0 * inf = NaN (no shortfall is the usual case).
+    return tau, clipped, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)) * (sq > 0), sq
 
 
 def _torques(robot, r, v, a, tau):
@@ -243,6 +260,10 @@ def _init(robot, case: FailureCase, settings: Settings):
         end_err=nan,
         end_speed=nan,
         t_in=nan,
+        j_track=zero,
+        j_torque=zero,
+        j_short=zero,
+        j_slack=zero,
     )
     line0 = line_plan(r_start, case.v_fail, case.sp, zero, jnp.ones((), dtype))
     carry = _Carry(
@@ -432,11 +453,12 @@ def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
             [a_nom, cn.force / robot.mass, a_line],
             a_hold,
         )
-        tau_raw, tau_cmd, shortfall = _distribute(robot, r_est, a, alive_c)
+        tau_raw, tau_cmd, shortfall, short_sq = _distribute(robot, r_est, a, alive_c)
         use_conn = (ph == Phase.CONNECTING) & cn.ok
         tau_cmd = jnp.where(use_conn, cn.tau, tau_cmd)
         clipped = ~use_conn & rany(jnp.abs(tau_raw - tau_cmd) > 1e-6)
         shortfall = jnp.where(use_conn, 0.0, shortfall)
+        short_sq = jnp.where(use_conn, 0.0, short_sq)
         # The acceleration the (clipped) tensions give: the torques of eq. 7 are computed for
         # it, so that the plant's tensions follow the commanded ones instead of fighting them.
         u_est, _ = unit_vectors(robot.anchors, r_est)
@@ -446,7 +468,9 @@ def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
         beyond = jnp.maximum(robot.c_min - demand, demand - robot.c_max)
         sat = rany(live_motor & (beyond > 1e-9))
         c = jnp.clip(demand, robot.c_min, robot.c_max) * alive_c * alive_p
-        return _Command(a, c, alive_p, clipped, shortfall, sat, demand, beyond, live_motor)
+        return _Command(
+            a, c, alive_p, clipped, shortfall, short_sq, sat, demand, beyond, live_motor
+        )
 
     cmd = _vm(command)(cases, sensed, tr, lout.a_along, conn)
 
@@ -516,6 +540,13 @@ def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
         # The line's clips and infeasible points count while the line commands (not at the
         # step where it hands over to the hold).
         counting_line = (tr_.phase_cmd == Phase.LINE) & ~tr_.to_hold
+        # Smooth costs: plain sums of squares (no max, no count), so that their derivatives
+        # are those of the path. Plant tensions below tau_min (slack or nearly) over the
+        # substeps; torque demand beyond the limits of the live motors.
+        wait = jnp.where(failed_, dt, 0.0)
+        below = jnp.maximum(robot.tau_min[None, :] - taus_, 0.0)
+        slack = jnp.sum(jnp.where(live_after[None, :], below * below, 0.0)) / taus_.shape[0]
+        over = jnp.where(counted, jnp.maximum(cm.beyond, 0.0), 0.0)
         new = _Metrics(
             clipped=met.clipped + (failed_ & cm.clipped),
             shortfall=jnp.maximum(met.shortfall, jnp.where(failed_, cm.shortfall, 0.0)),
@@ -536,6 +567,10 @@ def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
             end_err=jnp.where(ended, err, met.end_err),
             end_speed=jnp.where(ended, speed, met.end_speed),
             t_in=t_in,
+            j_track=met.j_track + wait * mdot(st_.r - case.sp, st_.r - case.sp),
+            j_torque=met.j_torque + wait * jnp.sum(over * over),
+            j_short=met.j_short + wait * cm.short_sq,
+            j_slack=met.j_slack + wait * slack,
         )
         return new, since
 
@@ -582,6 +617,7 @@ class _Command(NamedTuple):
     alive_p: jax.Array
     clipped: jax.Array
     shortfall: jax.Array
+    short_sq: jax.Array
     sat: jax.Array
     demand: jax.Array
     beyond: jax.Array
@@ -631,6 +667,10 @@ def _summary(robot, cases: FailureCase, settings: Settings, last: _Carry) -> Sum
         lcp_residual=met.lcp_res,
         scenario=last.line.scenario,
         replans=last.line.replans,
+        tracking_cost=met.j_track,
+        torque_excess_cost=met.j_torque,
+        shortfall_cost=met.j_short,
+        slack_cost=met.j_slack,
     )
 
 
@@ -656,7 +696,8 @@ def rollout(
     batch = cases.broken.shape[0]
     block = default_block(batch) if block is None else int(block)
     # Inside, the batch axis is last (BATCH): move it there once, and back at the end.
-    cases = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -1), cases)
+    # (A NamedTuple, not a FailureCase: its check of the point axis would see the batch axis.)
+    cases = _BatchLast(*(jnp.moveaxis(getattr(cases, f), 0, -1) for f in _BatchLast._fields))
     carry0, l0 = jax.vmap(lambda c: _init(robot, c, settings), in_axes=BATCH, out_axes=BATCH)(cases)
 
     def body(carry, k):

@@ -276,6 +276,13 @@ class Summary(NamedTuple):
             violation, an infeasible line step, or a failed connecting-path step.
         scenario: the worst scenario met on the line
             (:class:`~jaxcable.recovery.planner.Scenario`); replans: new laws after the first.
+
+    Smooth costs (time integrals after the failure, to the end of the run; the terms of the
+    design objective, :mod:`jaxcable.design.objectives`):
+        tracking_cost: ``int |r - r_SP|^2 dt`` [m^2 s].
+        torque_excess_cost: ``int sum_live (demand beyond [c_min, c_max])^2 dt`` [N^2 m^2 s].
+        shortfall_cost: ``int (tension shortfall)^2 dt`` [N^2 s].
+        slack_cost: ``int sum_live (tau_min - tau)_+^2 dt`` of the plant tensions [N^2 s].
     """
 
     reached_sp: jax.Array
@@ -306,3 +313,7 @@ class Summary(NamedTuple):
     lcp_residual: jax.Array
     scenario: jax.Array
     replans: jax.Array
+    tracking_cost: jax.Array
+    torque_excess_cost: jax.Array
+    shortfall_cost: jax.Array
+    slack_cost: jax.Array

@@ -23,6 +23,7 @@ __all__ = [
     "plot_rollout",
     "plot_study_summary",
     "plot_study_maps",
+    "plot_tornado",
     "PLOT_VARS",
     "PlotError",
 ]
@@ -83,8 +84,12 @@ def plot_maps(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
     (``a_min = 0``, dashed) drawn. Infeasible points are grey."""
     import matplotlib as mpl
 
-    if var not in ("a_max", "a_min", "both"):
-        raise PlotError(f"var: expected a_max, a_min or both, got {var!r}", field="var")
+    derivs = [str(v) for v in ds.data_vars if str(v).startswith("d_a_")]
+    if var not in ("a_max", "a_min", "both", *derivs):
+        raise PlotError(
+            f"var: expected a_max, a_min, both{''.join(', ' + d for d in derivs)}, got {var!r}",
+            field="var",
+        )
     ds = select(ds, sel, keep=("actuator", "x", "y"))
     if "x" not in ds.dims or "y" not in ds.dims:
         raise PlotError(f"a map needs x and y dimensions; this sweep has {list(ds.dims)}")
@@ -101,7 +106,7 @@ def plot_maps(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
         lo, hi = float(np.nanmin(data.values)), float(np.nanmax(data.values))
         cmap = base
         norm = mpl.colors.Normalize(vmin=lo, vmax=hi)
-        if name == "a_min" and lo < 0 < hi:
+        if name != "a_max" and lo < 0 < hi:
             # Diverging about 0: blue is the static stability zone (a_min < 0, Fig. 6).
             cmap = mpl.colormaps["RdBu_r"].with_extremes(bad="0.85")
             norm = mpl.colors.TwoSlopeNorm(vcenter=0.0, vmin=lo, vmax=hi)
@@ -144,8 +149,10 @@ def plot_maps(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
             ax.set_xlabel("x [m]")
             ax.set_ylabel("y [m]")
             letter = "abcdefgh"[row * len(acts) + col]
-            ax.set_title(f"({letter}) {_VAR_LABEL[name]}, {_TITLES[act]}", fontsize=10)
-        fig.colorbar(mesh, ax=list(axes[row]), label=f"{name} [m/s$^2$]", shrink=0.9)
+            label = _VAR_LABEL.get(name, name.replace("d_a_", "d a_").replace("_d_", " / d "))
+            ax.set_title(f"({letter}) {label}, {_TITLES[act]}", fontsize=10)
+        units = ds[name].attrs.get("units", "m/s^2").replace("m/s^2", "m/s$^2$")
+        fig.colorbar(mesh, ax=list(axes[row]), label=f"{name} [{units}]", shrink=0.9)
     z = ds["z"].values if "z" in ds.coords else None
     where = f" at z = {float(np.ravel(z)[0]):g} m" if z is not None and np.size(z) == 1 else ""
     label = f"cable {broken} broken" if broken else "intact robot"
@@ -230,7 +237,8 @@ def plot_dataset(ds, var: str | None = None, *, sel: dict | None = None, fig=Non
     the first)."""
     kind = dataset_kind(ds)
     var = var or PLOT_VARS[kind][0]
-    if var not in PLOT_VARS[kind]:
+    derivs = tuple(str(v) for v in ds.data_vars if str(v).startswith("d_a_"))
+    if var not in PLOT_VARS[kind] + (derivs if kind == "sweep" else ()):
         raise PlotError(
             f"var: a {kind} dataset draws {list(PLOT_VARS[kind])}, not {var!r}", field="var"
         )
@@ -552,4 +560,41 @@ def plot_study_maps(ds, var: str = "clean", *, sel: dict | None = None, bins=(12
     fig.suptitle(
         f"{ds.attrs.get('study_name', 'study')}: {label} over the failure position", fontsize=10
     )
+    return fig
+
+
+def plot_tornado(sens, *, top: int = 8, fig=None):
+    r"""A tornado plot of a :class:`~jaxcable.design.Sensitivity`: per metric (one panel
+    each), the ``top`` largest elasticities by forward mode (bars) with the central finite
+    difference (black ticks); a bar whose two values disagree is hatched."""
+    from matplotlib.figure import Figure
+
+    metrics = list(sens.metrics)
+    n = len(metrics)
+    cols = min(n, 3)
+    rows_ = -(-n // cols)
+    if fig is None:
+        fig = Figure(figsize=(4.6 * cols, 0.45 * top * rows_ + 1.2), layout="constrained")
+    axes = fig.subplots(rows_, cols, squeeze=False).reshape(-1)
+    for i, metric in enumerate(metrics):
+        ax = axes[i]
+        el = np.asarray(sens.elasticity[i], float)
+        fd = np.asarray(sens.elasticity_fd[i], float)
+        order = np.argsort(-np.abs(np.nan_to_num(el)), kind="stable")[:top][::-1]
+        ypos = np.arange(len(order))
+        colors = ["tab:red" if el[j] > 0 else "tab:blue" for j in order]
+        bars = ax.barh(ypos, el[order], color=colors, alpha=0.8)
+        for bar, j in zip(bars, order, strict=True):
+            if not sens.agree[i, j]:
+                bar.set_hatch("//")
+        ax.scatter(fd[order], ypos, marker="|", s=120, color="k", zorder=3, label="central FD")
+        ax.set_yticks(ypos, [sens.params[j].split(".", 1)[1] for j in order])
+        ax.axvline(0.0, color="0.3", lw=0.8)
+        ax.set_title(f"{metric} = {float(sens.values[i]):.3g}", fontsize=10)
+        ax.set_xlabel("elasticity d log metric / d log param")
+        if i == 0:
+            ax.legend(loc="lower right", fontsize=8)
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    fig.suptitle("sensitivity (bars: forward mode; ticks: finite differences; hatched: disagree)")
     return fig

@@ -44,6 +44,10 @@ _UNITS = {
     "torque_excess_Nm": "N m",
     "tension_shortfall_N": "N",
     "retightening_peak_N": "N",
+    "tracking_cost": "m2 s",
+    "torque_excess_cost": "N2 m2 s",
+    "shortfall_cost": "N2 s",
+    "slack_cost": "N2 s",
 }
 _BOOLS = ("reached_sp", "clean", "limits_violated", "connect_timeout", "replan_exhausted")
 #: Every :class:`~jaxcable.recovery.types.Summary` field, and ``simulated``.

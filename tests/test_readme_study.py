@@ -1,0 +1,25 @@
+"""The README's failure-study block is what a fresh run of `sweeps/failure_study.toml` gives
+(10,000 states x 3 planning variants, ~2 minutes: the suite's biggest single test)."""
+
+from pathlib import Path
+
+import pytest
+
+from jaxcable.io.store import decode_planning
+from jaxcable.io.study_file import load_study
+from jaxcable.report.comparison import study_markdown, study_summary
+from jaxcable.report.figures import STUDY_BLOCK, paper_case_as_study, replace_block
+from jaxcable.studies import compute
+
+ROOT = Path(__file__).resolve().parent.parent
+SWEEPS = ROOT / "sweeps"
+
+
+@pytest.mark.slow
+def test_readme_failure_study_block_matches_a_fresh_study():
+    sf = load_study(SWEEPS / "failure_study.toml")
+    assert sf.spec.states.n >= 10_000 and len(sf.spec.planning) == 3
+    ds = decode_planning(compute(sf.spec, sf.chunk_states))
+    block = study_markdown(study_summary(ds), paper_case_as_study(SWEEPS))
+    readme = (ROOT / "README.md").read_text()
+    assert replace_block(readme, block, STUDY_BLOCK) == readme, "run `jaxcable figures`"
