@@ -1,13 +1,12 @@
 """The command line's edges, as a new user meets them: every bad input is one `error:` line
 that names the file or flag, the field and the fix, exit 2, no traceback, and nothing around it
-written, moved or deleted. Each case runs as a subprocess in a folder of its own (run a few at
-a time: they are independent)."""
+written, moved or deleted. Each case runs ``jaxcable.cli.main`` in a folder of its own."""
 
+import contextlib
+import io
 import os
 import re
-import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
+import traceback
 from pathlib import Path
 
 import pytest
@@ -379,24 +378,35 @@ def _snapshot(folder: Path) -> dict:
     }
 
 
+def _main(argv, cwd: Path) -> tuple[int, str, str]:
+    """``jaxcable.cli.main(argv)`` in this process, in ``cwd``: ``(exit code, stdout,
+    stderr)``; an exception that escapes it is a traceback on stderr (the test fails on it).
+    In-process, the 68 cases cost seconds; the real processes (start-up, signals) are tested
+    in tests/test_interrupts.py."""
+    from jaxcable.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    os.chdir(cwd)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                rc = main(argv)
+            except SystemExit as stop:  # argparse's errors
+                rc = stop.code if isinstance(stop.code, int) else 1
+            except Exception:  # noqa: BLE001 - reported as the test's failure
+                traceback.print_exc()
+                rc = 1
+    finally:
+        os.chdir(here)
+    return rc, out.getvalue(), err.getvalue()
+
+
 def _make_store(folder: Path, name: str, sets: str) -> None:
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "jaxcable.cli",
-            "sweep",
-            FIG5,
-            "--out",
-            str(folder / name),
-            "--no-progress",
-            *sets.split(),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=folder,
+    rc, _, err = _main(
+        ["sweep", FIG5, "--out", str(folder / name), "--no-progress", *sets.split()], folder
     )
-    assert out.returncode == 0, out.stderr
+    assert rc == 0, err
 
 
 def _run_case(item, base: Path):
@@ -413,24 +423,22 @@ def _run_case(item, base: Path):
         else:
             path.write_text(text)
     before = _snapshot(folder)
-    env = {**os.environ, "COLUMNS": "200"}
-    out = subprocess.run(
-        [sys.executable, "-m", "jaxcable.cli", *argv],
-        capture_output=True,
-        text=True,
-        cwd=folder,
-        env=env,
-        timeout=300,
-    )
-    return name, out.returncode, out.stdout, out.stderr, before, _snapshot(folder)
+    rc, out, err = _main(argv, folder)
+    return name, rc, out, err, before, _snapshot(folder)
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory):
+def results(tmp_path_factory, monkeypatch_module):
+    monkeypatch_module.setenv("COLUMNS", "200")
     base = tmp_path_factory.mktemp("cli_errors")
-    with ThreadPoolExecutor(max_workers=3) as pool:
-        runs = list(pool.map(lambda item: _run_case(item, base), CASES.items()))
+    runs = [_run_case(item, base) for item in CASES.items()]
     return {name: rest for name, *rest in runs}
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    with pytest.MonkeyPatch.context() as mp:
+        yield mp
 
 
 def test_the_table_is_large_enough():

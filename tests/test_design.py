@@ -213,9 +213,9 @@ def test_sensitivity_cli_table_agrees_with_finite_differences(tmp_path):
         row = by[("recovery_cost", p)]
         assert row["agree"] and abs(row["elasticity_fd"]) > 1e-4, row
         np.testing.assert_allclose(row["elasticity"], row["elasticity_fd"], rtol=1e-3)
-    # The limits at the SP do not depend on the line gains; the drum radius moves them.
+    # The limits at the SP (at rest) do not depend on the line gains; the mass moves them.
     assert by[("a_max_at_sp", "settings.kp_line")]["elasticity"] == 0.0
-    assert abs(by[("a_max_at_sp", "robot.rho")]["elasticity"]) > 1e-3
+    assert abs(by[("a_max_at_sp", "robot.mass")]["elasticity"]) > 1e-3
 
 
 def test_readme_library_example_gradient_is_not_zero(capsys):
@@ -240,10 +240,14 @@ def test_derivative_maps_match_finite_differences_and_are_nan_where_infeasible(t
     assert {"d_a_min_d_rho", "d_a_max_d_c_max", "d_a_min_d_c_min"} <= set(ds.data_vars)
     ok = ds.feasible.values
     assert ok.any() and (~ok).any()
-    for name in ("d_a_min_d_rho", "d_a_max_d_rho", "d_a_max_d_c_max"):
+    for name in [v for v in ds.data_vars if v.startswith("d_a_")]:
         values = ds[name].values
         assert np.all(np.isnan(values[~ok])), name  # not a silent 0
-        assert np.all(np.isfinite(values[ok])) and np.abs(values[ok]).max() > 0, name
+        assert np.all(np.isfinite(values[ok])), name
+    # Where the torque rows are active the drum radius and the pulling limit move the limits
+    # (c_max, the pushing limit, is never active here: its derivative is 0 everywhere).
+    for name in ("d_a_min_d_rho", "d_a_max_d_rho", "d_a_min_d_c_min", "d_a_max_d_c_min"):
+        assert np.abs(ds[name].values[ok]).max() > 0.1, name
     # Against central differences of the limits themselves (the same sweep at rho +- h).
     h = 1e-7
     rho = float(np.asarray(sf.spec.robot.rho)[0])

@@ -86,10 +86,8 @@ def plot_maps(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
 
     derivs = [str(v) for v in ds.data_vars if str(v).startswith("d_a_")]
     if var not in ("a_max", "a_min", "both", *derivs):
-        raise PlotError(
-            f"var: expected a_max, a_min, both{''.join(', ' + d for d in derivs)}, got {var!r}",
-            field="var",
-        )
+        more = f" (or a derivative: {', '.join(derivs)})" if derivs else ""
+        raise PlotError(f"var: expected a_max, a_min or both{more}, got {var!r}", field="var")
     ds = select(ds, sel, keep=("actuator", "x", "y"))
     if "x" not in ds.dims or "y" not in ds.dims:
         raise PlotError(f"a map needs x and y dimensions; this sweep has {list(ds.dims)}")
