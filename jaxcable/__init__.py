@@ -32,8 +32,32 @@ Import never changes JAX's global configuration: enable float64 yourself
 """
 
 import importlib
+import sys
 
 from jaxcable._version import __version__ as __version__
+
+
+def _cli_startup() -> None:
+    """Started as the command line (``jaxcable ...`` or ``python -m jaxcable.cli``): Ctrl-C or
+    SIGTERM before the command line installs its own handlers (while Python imports and
+    compiles it) ends the same way as later, with exit 130 and one line. Only then: importing
+    the library changes no global state."""
+    import os
+    import signal
+
+    def stop(signum, frame):
+        os.write(2, b"\njaxcable: interrupted; nothing was written\n")
+        os._exit(130)
+
+    signal.signal(signal.SIGINT, stop)
+    if hasattr(signal, "SIGTERM"):
+        signal.signal(signal.SIGTERM, stop)
+
+
+# While ``python -m`` locates a module, ``sys.argv[0]`` is "-m" (Python's documented
+# behaviour); the console script's is the ``jaxcable`` executable.
+if sys.argv[:1] == ["-m"] or sys.argv[0].rsplit("/", 1)[-1] in ("jaxcable", "jaxcable.exe"):
+    _cli_startup()
 
 # The public names and where they live. Loaded on first use (PEP 562): ``import jaxcable``
 # does not import JAX, so that the command line can install its signal handlers and configure

@@ -575,5 +575,13 @@ def test_cli_simulate_summary_json_and_store(tmp_path, capsys):
     np.testing.assert_allclose(ds.sp.values, [0.55, 0.6, 0.3])
     np.testing.assert_allclose(ds.r_fail.values, [1.85, 0.55, 0.4])
     assert int(ds.broken) == 3 and float(ds.t_fail) == 0.5 and ds.taut.dtype == bool
+    import warnings
+
+    with warnings.catch_warnings():  # consolidated: the default open gives no warning
+        warnings.simplefilter("error")
+        plain = xr.open_dataset(out, engine="zarr").load()
+    plain.to_netcdf(tmp_path / "r.nc")  # netCDF holds it (attributes as JSON strings)
+    back = xr.open_dataset(tmp_path / "r.nc").load()
+    np.testing.assert_allclose(back.tension.values, plain.tension.values)
     assert main(["simulate", "sweeps/paper_case.toml", "--out", str(out)]) == 2
     assert "--overwrite" in capsys.readouterr().err

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -163,6 +164,14 @@ def test_store_is_labelled_and_matches_compute(tmp_path):
     raw = xr.open_dataset(tmp_path / "m.zarr", engine="zarr", consolidated=False)
     # The resume record is bookkeeping, hidden from the dataset view.
     assert set(raw.data_vars) == {"a_min", "a_max", "feasible"} and "chunk" not in raw.dims
+    # Consolidated metadata: the default open gives no warning; netCDF holds the attributes.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plain = xr.open_dataset(tmp_path / "m.zarr", engine="zarr").load()
+    plain.to_netcdf(tmp_path / "m.nc")
+    back = xr.open_dataset(tmp_path / "m.nc").load()
+    np.testing.assert_array_equal(back.a_max.values, plain.a_max.values)
+    assert back.attrs["sweep_text"] == spec.text
 
 
 def test_store_refuses_another_sweep_and_non_stores(tmp_path):

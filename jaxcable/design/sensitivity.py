@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcable.design.objectives import DEFAULT_WEIGHTS, CostWeights, aggregate, state_costs
+from jaxcable.design.variables import ROBOT_FLOATS, SETTINGS_FLOATS
 from jaxcable.limits import accel_limits
 from jaxcable.model.robot import CableRobot
 from jaxcable.recovery.rollout import rollout
@@ -40,29 +41,10 @@ __all__ = [
     "elasticities",
 ]
 
-ROBOT_PARAMS = (
-    "anchors",
-    "mass",
-    "gravity",
-    "tau_min",
-    "tau_max",
-    "rho",
-    "jm",
-    "b",
-    "c_min",
-    "c_max",
-)
-SETTINGS_PARAMS = (
-    "connect_threshold",
-    "detection_delay",
-    "max_connect_s",
-    "kp",
-    "kd",
-    "kp_line",
-    "kd_line",
-    "limits_resolution",
-    "stab_omega",
-)
+#: Every robot float (the anchors and gravity besides the design variables' fields).
+ROBOT_PARAMS = ("anchors", "gravity", *ROBOT_FLOATS)
+#: Every strategy float.
+SETTINGS_PARAMS = SETTINGS_FLOATS
 METRICS = (
     "recovery_cost",
     "min_live_tension_N",

@@ -37,6 +37,7 @@ SETTINGS_FLOATS = (
     "kd",
     "kp_line",
     "kd_line",
+    "limits_resolution",
     "stab_omega",
 )
 _AXES = {"x": 0, "y": 1, "z": 2}
