@@ -6,6 +6,7 @@ the layouts, and by the store (:mod:`jaxcable.io.store`), which writes them."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 from typing import Any
 
@@ -21,6 +22,7 @@ __all__ = [
     "ResultLayout",
     "encode_attrs",
     "decode_attr",
+    "array_hasher",
 ]
 
 
@@ -184,3 +186,14 @@ def decode_attr(attrs: dict, key: str) -> Any:
     if isinstance(value, str) and value[:1] in ("{", "["):
         return json.loads(value)
     return value
+
+
+def array_hasher():
+    """``(h, add)``: a SHA-256 and a function feeding it an array's float64 bytes (the
+    fingerprints of results: everything that determines the numbers)."""
+    h = hashlib.sha256()
+
+    def add(x) -> None:
+        h.update(np.ascontiguousarray(np.asarray(x, dtype=float)).tobytes())
+
+    return h, add

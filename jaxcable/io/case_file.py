@@ -26,6 +26,7 @@ from jaxcable.io.toml import (
     as_float,
     as_int,
     as_str,
+    check_top,
     point,
     read_toml,
     table,
@@ -190,15 +191,7 @@ def case_from_dict(
     r"""Build a :class:`CaseFile` from parsed failure-case TOML (``docs/recovery.md``); every
     problem raises :class:`~jaxcable.errors.ConfigError` naming the key and the fix."""
     source = where if isinstance(where, Source) else Source(str(where), CASE_DOC)
-    extra = sorted(set(data) - set(_TOP))
-    if extra:
-        raise source.error(
-            (),
-            f"unknown table(s) or key(s) {extra}; expected some of {list(_TOP)}{source.see_doc()}",
-        )
-    for key in ("name", "description"):
-        if key in data and not isinstance(data[key], str):
-            raise source.error((), f"{key}: expected a string, got {data[key]!r}")
+    check_top(data, _TOP, source)
     robot, broken, _ = robot_table(data, source, base_dir, intact_ok=False)
     try:
         check_robot_supported(robot)

@@ -26,6 +26,7 @@ from jaxcable.io.toml import (
     as_int,
     as_str,
     axis_values,
+    check_top,
     finite,
     point,
     read_toml,
@@ -205,15 +206,7 @@ def study_from_dict(
     r"""Build a :class:`StudyFile` from parsed study TOML; every problem raises
     :class:`~jaxcable.errors.ConfigError` naming the file (or override), the key and the fix."""
     source = where if isinstance(where, Source) else Source(str(where), STUDY_DOC)
-    extra = sorted(set(data) - set(_TOP))
-    if extra:
-        raise source.error(
-            (),
-            f"unknown table(s) or key(s) {extra}; expected some of {list(_TOP)}{source.see_doc()}",
-        )
-    for key in ("name", "description"):
-        if key in data and not isinstance(data[key], str):
-            raise source.error((), f"{key}: expected a string, got {data[key]!r}")
+    check_top(data, _TOP, source)
     robot, _, _ = robot_table(data, source, base_dir, intact_ok=False, broken=False)
     try:
         check_robot_supported(robot)

@@ -21,6 +21,7 @@ from jaxcable.io.toml import (
     Source,
     apply_overrides,
     axis_values,
+    check_top,
     finite,
     point,
     read_toml,
@@ -72,12 +73,6 @@ class SweepFile:
         return iter((self.spec, self.chunk_items))
 
 
-def _check_strings(data: dict, source: Source) -> None:
-    for key in ("name", "description"):
-        if key in data and not isinstance(data[key], str):
-            raise source.error((), f"{key}: expected a string, got {data[key]!r}")
-
-
 def _directions(dtab: dict, source: Source) -> tuple[str, Any, Any]:
     given = [k for k in ("towards", "vectors", "sphere") if k in dtab]
     if len(given) != 1:
@@ -117,13 +112,7 @@ def sweep_from_dict(
     raises :class:`~jaxcable.errors.ConfigError` naming the file (or override), the table and
     key, and the fix, before any work is done."""
     source = where if isinstance(where, Source) else Source(str(where), SWEEP_DOC)
-    extra = sorted(set(data) - set(_TOP))
-    if extra:
-        raise source.error(
-            (),
-            f"unknown table(s) or key(s) {extra}; expected some of {list(_TOP)}{source.see_doc()}",
-        )
-    _check_strings(data, source)
+    check_top(data, _TOP, source)
     robot, broken, _ = robot_table(data, source, base_dir, intact_ok=True)
     broken_index = None if broken == 0 else broken - 1
 

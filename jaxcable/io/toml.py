@@ -235,6 +235,20 @@ def point(value: Any, source: Source, keys: tuple[str, ...]) -> np.ndarray:
     return arr
 
 
+def check_top(data: dict, allowed: tuple[str, ...], source: Source) -> None:
+    """A file's top level: no unknown table or key, and ``name`` / ``description`` strings."""
+    extra = sorted(set(data) - set(allowed))
+    if extra:
+        raise source.error(
+            (),
+            f"unknown table(s) or key(s) {extra}; expected some of {list(allowed)}"
+            f"{source.see_doc()}",
+        )
+    for key in ("name", "description"):
+        if key in data and not isinstance(data[key], str):
+            raise source.error((), f"{key}: expected a string, got {data[key]!r}")
+
+
 def table(
     data: Any,
     name: str,

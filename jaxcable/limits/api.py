@@ -195,12 +195,12 @@ def accel_limits(
         intact=intact,
     )
     a_min, a_max, ok = out
-    poison = _nan_derivative(robot, flat, ok)
+    poison = nan_derivative(ok, robot, flat)
     return Limits(*(x.reshape(batch) for x in (a_min + poison, a_max + poison, ok)))
 
 
-def _nan_derivative(robot, flat, ok) -> jax.Array:
-    r"""0 where feasible, NaN where not, with a NaN derivative w.r.t. every input there
+def nan_derivative(ok, shared, per_sample=()) -> jax.Array:
+    r"""0 where ``ok``, NaN where not, with a NaN derivative w.r.t. every input there
     (forward and reverse mode): an infeasible limit is a NaN constant, and its derivative,
     0 by the kernels' masking, would be a silent lie. ``coef * 0 * input`` carries it (XLA
     does not fold ``0 * x``: IEEE), with ``coef`` 0 where feasible (exact values, zero
@@ -211,7 +211,12 @@ def _nan_derivative(robot, flat, ok) -> jax.Array:
     def null(x):
         return 0.0 * jnp.where(jnp.isfinite(x), x, 0.0)
 
-    zero = sum(jnp.sum(null(leaf)) for leaf in jax.tree_util.tree_leaves(robot))
-    zero = zero + sum(jnp.sum(null(x), axis=-1) for x in flat)
+    # ``shared`` (a pytree: the robot) reaches every sample; ``per_sample`` arrays have the
+    # leading shape of ``ok`` (a trailing axis is summed).
+    zero = sum(jnp.sum(null(leaf)) for leaf in jax.tree_util.tree_leaves(shared))
+    for x in per_sample:
+        x = null(jnp.asarray(x))
+        zero = zero + (x if x.ndim == jnp.ndim(ok) else jnp.sum(x, axis=-1))
+    zero = jnp.asarray(zero)
     coef = jnp.where(ok, jnp.zeros((), zero.dtype), jnp.asarray(jnp.nan, zero.dtype))
     return coef * zero

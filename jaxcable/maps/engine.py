@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcable.chunks import Plan, plan_chunks
-from jaxcable.limits.api import limits_kernel
+from jaxcable.limits.api import limits_kernel, nan_derivative
 from jaxcable.maps.dataset import dataset_from_arrays
 from jaxcable.maps.spec import DEFAULT_CHUNK_ITEMS, SweepSpec, derivative_name
 from jaxcable.model.robot import PER_CABLE_FIELDS
@@ -114,12 +114,10 @@ def _chunk_kernel(
             lo, hi, ok = _limits_block(
                 rob, arrays, target, sp, rule, broken, actuator, method, sharding
             )
-            # Where infeasible the limits are NaN constants: make their derivative NaN too,
-            # not the 0 of the kernels' masking (a coefficient NaN there, 0 elsewhere).
-            coef = jnp.where(ok, 0.0, jnp.nan)
-            lo = lo + coef * (0.0 * jnp.where(jnp.isfinite(lo), lo, 0.0))
-            hi = hi + coef * (0.0 * jnp.where(jnp.isfinite(hi), hi, 0.0))
-            return (lo, hi), (lo, hi, ok)
+            # Where infeasible the limits are NaN constants: their derivative is NaN too, not
+            # the 0 of the kernels' masking (as accel_limits does it).
+            poison = nan_derivative(ok, (rob, sp))
+            return (lo + poison, hi + poison), (lo + poison, hi + poison, ok)
 
         zero = jnp.zeros(len(derivatives), robot.anchors.dtype)
         jac, out = jax.jacfwd(limits_at, has_aux=True)(zero)

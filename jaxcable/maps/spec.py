@@ -17,14 +17,13 @@ Dimensions, in this order (``docs/sweeps.md``):
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcable.chunks import Axis
+from jaxcable.chunks import Axis, array_hasher
 from jaxcable.errors import InputError
 from jaxcable.limits.api import METHODS
 from jaxcable.model.robot import CableRobot, check_in_frame
@@ -209,10 +208,7 @@ class SweepSpec:
 
     def fingerprint(self) -> str:
         """SHA-256 of everything that determines the results (not the labels or the text)."""
-        h = hashlib.sha256()
-
-        def add(x):
-            h.update(np.ascontiguousarray(np.asarray(x, dtype=float)).tobytes())
+        h, add = array_hasher()
 
         for leaf in jax.tree_util.tree_leaves(self.robot):
             add(leaf)

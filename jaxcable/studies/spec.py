@@ -11,13 +11,12 @@ for each value of extra parameter dimensions (any robot float, or any float of t
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 
 import jax
 import numpy as np
 
-from jaxcable.chunks import Axis
+from jaxcable.chunks import Axis, array_hasher
 from jaxcable.errors import InputError
 from jaxcable.limits.workspace import static_equilibrium
 from jaxcable.model.robot import CableRobot, check_in_frame
@@ -157,10 +156,7 @@ class StudySpec:
 
     def fingerprint(self) -> str:
         """SHA-256 of everything that determines the results (not the labels or the text)."""
-        h = hashlib.sha256()
-
-        def add(x):
-            h.update(np.ascontiguousarray(np.asarray(x, dtype=float)).tobytes())
+        h, add = array_hasher()
 
         for leaf in jax.tree_util.tree_leaves(self.robot):
             add(leaf)
