@@ -526,13 +526,14 @@ def _sweep(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     from jaxcable.io.store import check_output, run_sweep
     from jaxcable.io.sweep_file import load_sweep
+    from jaxcable.maps.dataset import FORMAT as SWEEP_FORMAT
     from jaxcable.maps.engine import plan
 
     _positive(parser, "--chunk-items", args.chunk_items)
     with _reading(args.config):
         loaded = load_sweep(args.config, args.overrides)  # errors before any work
     spec, chunk_items = loaded.spec, args.chunk_items or loaded.chunk_items
-    check_output(args.out, overwrite=args.overwrite, expect="jaxcable-sweep/1")
+    check_output(args.out, overwrite=args.overwrite, expect=SWEEP_FORMAT)
     layout = plan(spec, chunk_items)
     devices = jax.local_devices()
     dims = dict(zip(spec.dims, spec.shape, strict=True))
@@ -570,6 +571,7 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     from jaxcable.io.store import check_output, run_study
     from jaxcable.io.study_file import load_study
+    from jaxcable.studies.engine import FORMAT as STUDY_FORMAT
     from jaxcable.studies.engine import study_layout
 
     _positive(parser, "--chunk-states", args.chunk_states)
@@ -579,7 +581,7 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     spec = loaded.spec
     keep = _indices(parser, args.keep_trajectories, spec.states.n)
     chunk = args.chunk_states or loaded.chunk_states
-    check_output(args.out, overwrite=args.overwrite, expect="jaxcable-study/1")
+    check_output(args.out, overwrite=args.overwrite, expect=STUDY_FORMAT)
     layout = study_layout(spec, chunk)
     devices = jax.local_devices()
     n_out = int((~spec.states.in_workspace).sum())

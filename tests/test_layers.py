@@ -28,24 +28,12 @@ LAYERS = {
     "jaxcable.examples": 6,  # the shipped files (data; read at the edge)
     "jaxcable.report": 7,
     "jaxcable.cli": 8,
-    # Side modules: the NumPy/HiGHS references (tests and benchmarks only) and the deprecated
-    # re-exports of 0.1's flat layout; nothing in the package may import either.
+    # Side module: the NumPy/HiGHS references (tests and benchmarks only); nothing in the
+    # package may import it.
     "jaxcable.reference": 9,
-    "jaxcable.config": 9,
-    "jaxcable.sweep": 9,
-    "jaxcable.store": 9,
-    "jaxcable.plots": 9,
-    "jaxcable.kinematics": 9,
     "jaxcable": 10,  # the public namespace (__init__)
 }
-SIDE = {
-    "jaxcable.reference",
-    "jaxcable.config",
-    "jaxcable.sweep",
-    "jaxcable.store",
-    "jaxcable.plots",
-    "jaxcable.kinematics",
-}
+SIDE = {"jaxcable.reference"}
 
 
 def _modules() -> dict[str, Path]:
@@ -157,3 +145,26 @@ def test_the_checker_catches_a_backward_import(tmp_path):
     targets = _imports("jaxcable.model.fake", fake)
     assert targets == {"jaxcable.recovery.rollout"}
     assert LAYERS[_part("jaxcable.recovery.rollout")] > LAYERS[_part("jaxcable.model.fake")]
+
+
+@pytest.mark.parametrize("old", ["config", "sweep", "store", "plots", "kinematics"])
+def test_the_0_1_re_export_modules_are_gone(old):
+    """The 0.1 flat modules (deprecated re-exports in 0.2) were removed in 0.3."""
+    assert not (PACKAGE / f"{old}.py").exists()
+    assert f"jaxcable.{old}" not in MODULES
+
+
+def test_jc_kinematics_is_the_model_module_without_a_warning():
+    """``jc.kinematics`` (the README's library section) stays: the module
+    ``jaxcable.model.kinematics``, not a deprecated re-export."""
+    import warnings
+
+    import jaxcable as jc
+    import jaxcable.model.kinematics as mk
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert jc.kinematics is mk
+        from jaxcable import kinematics
+
+        assert kinematics is mk

@@ -7,8 +7,8 @@ import pytest
 
 from jaxcable.io.store import decode_planning
 from jaxcable.io.study_file import load_study
-from jaxcable.report.comparison import study_markdown, study_summary
-from jaxcable.report.figures import STUDY_BLOCK, paper_case_as_study, replace_block
+from jaxcable.report.comparison import headline_markdown, study_summary
+from jaxcable.report.figures import HEADLINE_BLOCK, STUDY_BLOCK, replace_block, study_block
 from jaxcable.studies import compute
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -20,6 +20,11 @@ def test_readme_failure_study_block_matches_a_fresh_study():
     sf = load_study(SWEEPS / "failure_study.toml")
     assert sf.spec.states.n >= 10_000 and len(sf.spec.planning) == 3
     ds = decode_planning(compute(sf.spec, sf.chunk_states))
-    block = study_markdown(study_summary(ds), paper_case_as_study(SWEEPS))
+    summary = study_summary(ds)
+    block = study_block(SWEEPS, summary)
     readme = (ROOT / "README.md").read_text()
     assert replace_block(readme, block, STUDY_BLOCK) == readme, "run `jaxcable figures`"
+    head = headline_markdown(summary)
+    assert replace_block(readme, head, HEADLINE_BLOCK) == readme, "run `jaxcable figures`"
+    # The paper case inside a batch is the batch of one (batch = single to 1e-9).
+    assert "largest relative difference" in block

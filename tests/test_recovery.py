@@ -316,6 +316,30 @@ def test_fig8_motion_laws_on_the_engine_limits(paper):
     assert np.all(a > lo + 1e-3) and np.all(a < hi - 1e-3)
 
 
+def test_fig8_both_limit_sets_on_the_2_2_m_start(paper):
+    """Fig. 8 with both limit sets (README block): from 2.2 m the tension-only limits (the
+    previous method) brake, pass the SP by about the paper's 0.7 m and come back, with an
+    admissible acceleration all along the line; with the actuator rows the first part of the
+    line has none (the start is outside the frame), and the table says so."""
+    from jaxcable.report.comparison import fig8_line
+
+    e = jnp.array([1.85, 0.55, 0.4]) - SP
+    e = e / jnp.linalg.norm(e)
+    out = {
+        act: fig8_line(
+            line_rollout(
+                paper, SP + 2.2 * e, -0.64 * e, SP, 2, Settings(duration=3.0, actuator=act)
+            )
+        )
+        for act in (False, True)
+    }
+    ten, act = out[False], out[True]
+    assert ten["scenario"] == 3 and 0.6 < ten["stop"] < 0.75
+    assert ten["infeasible_steps"] == 0
+    assert act["infeasible_steps"] > 100 and act["infeasible_from"] == pytest.approx(2.2)
+    assert act["infeasible_to"] > 1.5
+
+
 # ------------------------------------------------------------------ the rollout
 
 

@@ -59,7 +59,7 @@ STRATEGY_KEYS = (
     "angles",
 )
 CONTROL_KEYS = ("rate", "kp", "kd", "kp_line", "kd_line")
-SIMULATION_KEYS = ("duration", "substeps", "stab_omega")
+SIMULATION_KEYS = ("duration", "substeps", "stab_omega", "limit_tol")
 #: Settings field -> file key (for errors of :class:`~jaxcable.recovery.Settings`).
 SETTINGS_KEYMAP = {
     "connect": ("strategy", "connecting"),
@@ -157,6 +157,8 @@ def settings_from_tables(data: dict, source: Source) -> Settings:
         kw["substeps"] = as_int(sim, "substeps", source, ("simulation",))
     if "stab_omega" in sim:
         kw["stab_omega"] = as_float(sim, "stab_omega", source, ("simulation",), positive=True)
+    if "limit_tol" in sim:
+        kw["limit_tol"] = as_float(sim, "limit_tol", source, ("simulation",), nonneg=True)
     try:
         return Settings(**kw)
     except InputError as err:

@@ -199,10 +199,12 @@ def _create(path: Path, layout: ResultLayout):
     coord_names = []
     for name, (dims, values, attrs) in layout.coords.items():
         values = np.asarray(values)
+        if values.dtype.kind in "UO":  # labels: zarr's variable-length strings
+            values = values.astype(object)
         arr = group.create_array(
             name,
             shape=values.shape,
-            dtype=values.dtype,
+            dtype=str if values.dtype.kind == "O" else values.dtype,
             dimension_names=list(dims),
             attributes=encode_attrs(attrs),
         )

@@ -68,6 +68,9 @@ _STATE_KEYS = (
     "direction",
 )
 
+#: The direction rules as a file writes them: '"sphere", "horizontal", "towards_sp"'.
+_DIRECTION_TEXT = ", ".join(f'"{d}"' for d in DIRECTIONS)
+
 
 @dataclasses.dataclass(frozen=True)
 class StudyFile:
@@ -134,7 +137,7 @@ def _sampling(data: dict, source: Source, m: int) -> StateSampling:
         if direction not in DIRECTIONS:
             raise source.error(
                 ("states", "direction"),
-                f'expected "sphere", "horizontal" or [[dx, dy, dz], ...], got {direction!r}',
+                f"expected {_DIRECTION_TEXT} or [[dx, dy, dz], ...], got {direction!r}",
             )
     else:
         direction = finite(direction, source, ("states", "direction"), ndim=2)

@@ -249,7 +249,7 @@ def _collect(pending, n_outer):
 
 def compute(spec: SweepSpec, chunk_items: int = DEFAULT_CHUNK_ITEMS, *, devices=None):
     r"""Evaluate a whole sweep in memory; returns the labelled :class:`xarray.Dataset` (the
-    same layout and attributes as a store written by :func:`jaxcable.store.run_sweep`)."""
+    same layout and attributes as a store written by :func:`jaxcable.io.store.run_sweep`)."""
     layout = plan(spec, chunk_items)
     arrays: dict[str, np.ndarray] = {}
     for _, region, values in iter_chunks(spec, layout, devices=devices):

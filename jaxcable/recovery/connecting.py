@@ -19,7 +19,9 @@ Two strategies give the total force ``f = S tau + m g`` (weight included) to app
   along ``x''`` with tension bounds only (the "fast WEC": :func:`jaxcable.limits_kernel` with
   ``actuator=False``), check the torques of eq. 17 at those tensions, and try smaller angles
   (``angles`` steps down to 0 deg) until they hold. If no angle passes, the exact torque-aware
-  largest force along the first direction that has one is used (flagged ``ok=False``).
+  largest force along the first direction that has one is used (``fallback=True``; it meets
+  the limits, so ``ok`` stays True: changed in 0.3, where 0.2 flagged every fallback
+  ``ok=False`` and the rollout counted it as a violation).
 
 Both return :class:`Connect`: the force, the tensions and whether the constraints could be met.
 """
@@ -45,12 +47,14 @@ TIE = 1e-6
 class Connect(NamedTuple):
     r"""``force`` (3,) total force [N] (``m r'' = force``), ``tau`` (m,) tensions [N] (zero for
     the broken cable), ``ok`` whether every constraint holds, ``angle`` the rotation used [rad]
-    (iterative; pi/2 for the LP)."""
+    (iterative; pi/2 for the LP), ``fallback`` whether the iterative method's fallback force was
+    used (no rotation passed; the fallback is within the limits when ``ok``)."""
 
     force: jax.Array
     tau: jax.Array
     ok: jax.Array
     angle: jax.Array
+    fallback: jax.Array
 
 
 def _unit(x, fallback):
@@ -145,7 +149,13 @@ def connect_lp(robot: CableRobot, r, v, sp, broken, *, actuator: bool = True) ->
     force = jnp.where(ok, pb * d + qb * y, 0.0 * d)
     tau_live = tg + pb * td + qb * ty
     tau = jnp.zeros(robot.n_cables, r.dtype).at[idx].set(jnp.where(ok, tau_live, 0.0))
-    return Connect(force=force, tau=tau, ok=ok, angle=jnp.asarray(jnp.pi / 2, r.dtype))
+    return Connect(
+        force=force,
+        tau=tau,
+        ok=ok,
+        angle=jnp.asarray(jnp.pi / 2, r.dtype),
+        fallback=jnp.zeros((), bool),
+    )
 
 
 def connect_iterative(
@@ -175,13 +185,21 @@ def connect_iterative(
     torque_ok = jnp.all((c >= lo_c) & (c <= hi_c), axis=1)
     passed = fast.feasible & (fast.a_max > 0) & (torque_ok if actuator else True)
     first = jnp.argmax(passed)
-    ok = jnp.any(passed)
-    # Fallback: the torque-aware largest force along the first direction that has one.
+    found = jnp.any(passed)
+    # Fallback: the torque-aware largest force along the first direction that has one. It
+    # meets the tension and torque limits (the exact limits, eqs. 17 and 20-22), so it is no
+    # violation (0.2 flagged it ok=False); only when no direction has one is ok False.
     fb_ok = exact.feasible & (exact.a_max > 0)
     fb = jnp.argmax(fb_ok)
     a_fb = jnp.where(fb_ok[fb], exact.a_max[fb], 0.0)
     f_fb = robot.mass * a_fb * dirs[fb]
-    f = jnp.where(ok, force[first], f_fb)
+    f = jnp.where(found, force[first], f_fb)
     tau_live = _tensions(u, f - mg)
     tau_all = jnp.zeros(robot.n_cables, r.dtype).at[idx].set(tau_live)
-    return Connect(force=f, tau=tau_all, ok=ok, angle=jnp.where(ok, phi[first], phi[fb]))
+    return Connect(
+        force=f,
+        tau=tau_all,
+        ok=found | fb_ok[fb],
+        angle=jnp.where(found, phi[first], phi[fb]),
+        fallback=~found,
+    )

@@ -80,6 +80,7 @@ from jaxcable.model.vectors import (
     weighted_gram,
 )
 from jaxcable.recovery.connecting import Connect, connect_iterative, connect_lp, moving_frame
+from jaxcable.recovery.metrics import Summary, accumulate, init_accumulators, summary_from
 from jaxcable.recovery.planner import (
     LineState,
     LineStep,
@@ -104,7 +105,6 @@ from jaxcable.recovery.types import (
     FailureCase,
     Phase,
     Settings,
-    Summary,
     Trajectory,
 )
 
@@ -115,26 +115,36 @@ __all__ = [
     "line_rollout",
     "LineTrace",
     "DEFAULT_SETTINGS",
-    "PLANT_TENSION_TOL",
-    "SHORTFALL_TOL",
     "RETIGHT_WINDOW_S",
+    "StepContext",
+    "Sensed",
+    "Transition",
+    "Command",
+    "PlantOut",
+    "Carry",
+    "sense",
+    "plan_events",
+    "transition",
+    "connecting_path",
+    "command",
+    "plant_substeps",
+    "observe",
+    "update_metrics",
+    "finalize",
+    "phase_bucket",
+    "nominal_state",
 ]
 
 #: The defaults of :class:`Settings` (the paper case's strategy and simulation).
 DEFAULT_SETTINGS = Settings()
-#: A live plant tension outside ``[tau_min - tol, tau_max + tol]`` [N] after the failure is a
-#: violation: the plant's tensions follow the commanded ones to within the constraint
-#: stabilisation's transients, which stay well below 0.5 N on the paper case.
-PLANT_TENSION_TOL = 0.5
-#: A commanded force that clipped tensions miss by more than this [N] is a violation (the
-#: force shortfall is always reported; below this it is the feedback terms asking slightly more
-#: than the cables give at a bound).
-SHORTFALL_TOL = 0.5
 #: After a slack cable snaps taut again, the constraint stabilisation (``stab_omega``) catches
-#: it with a tension peak that is an artefact of the model, not a command (shared/PAPER-NOTES):
-#: plant tensions in this window [s] after a re-tightening are reported separately
-#: (``retightening_peak_N``), not as violations.
+#: it with a tension peak (shared/PAPER-NOTES): the largest live tension in this window [s]
+#: after a re-tightening is reported (``retightening_peak_N``). Since 0.3 the window exempts
+#: nothing: a peak above ``tau_max`` is a plant tension violation like any other.
 RETIGHT_WINDOW_S = 0.02
+#: A commanded tension differing from its unclipped value by more than this [N] was clipped
+#: (counted in ``tension_clipped_steps``; the size is the force shortfall).
+_CLIP_EPS = 1e-6
 
 
 class _BatchLast(NamedTuple):
@@ -147,32 +157,21 @@ class _BatchLast(NamedTuple):
     broken: jax.Array
 
 
-class _Metrics(NamedTuple):
-    clipped: jax.Array  # control steps after the failure with commanded tensions clipped
-    shortfall: jax.Array  # largest force the clipped tensions missed [N]
-    saturated: jax.Array  # control steps with a live motor's torque demand beyond its limits
-    demand: jax.Array  # largest |c| demanded (before the clip) by a live motor [N m]
-    excess: jax.Array  # largest amount of a torque demand beyond [c_min, c_max] [N m]
-    violations: jax.Array  # control steps with a live plant tension outside its bounds
-    retight: jax.Array  # re-tightening events of live cables after the failure
-    retight_peak: jax.Array  # largest live tension in the windows after re-tightenings [N]
-    connect_failed: jax.Array  # connecting-path steps whose constraints could not be met
-    infeasible: jax.Array  # line steps with no admissible acceleration
-    planner_clipped: jax.Array  # line steps with the law's command clipped to the limits
-    min_tau: jax.Array
-    max_tau: jax.Array
-    lcp_res: jax.Array  # largest relative sign violation of the plant's LCP solutions
-    end_err: jax.Array  # at the end of the strategy (the line) [m]
-    end_speed: jax.Array  # [m/s]
-    t_in: jax.Array  # start of the current stay within the tolerance of the SP [s] (NaN)
-    # The smooth costs (time integrals after the failure; jaxcable.design.objectives).
-    j_track: jax.Array  # int |r - sp|^2 dt [m^2 s]
-    j_torque: jax.Array  # int sum_live (demand beyond [c_min, c_max])^2 dt [N^2 m^2 s]
-    j_short: jax.Array  # int (tension shortfall)^2 dt [N^2 s]
-    j_slack: jax.Array  # int sum_live (tau_min - tau)_+^2 dt, plant tensions [N^2 s]
+class StepContext(NamedTuple):
+    r"""What every stage of a control step reads: the robot and settings (shared by the
+    batch), ``t`` the time at the start of the step [s], ``dt`` the control period [s] and
+    ``block`` the block size of the event-driven passes (static)."""
+
+    robot: CableRobot
+    settings: Settings
+    t: jax.Array
+    dt: float
+    block: int
 
 
-class _Carry(NamedTuple):
+class Carry(NamedTuple):
+    r"""The rollout's state between control steps (one sample; batch axis last in a batch)."""
+
     plant: PlantState
     taut: jax.Array  # (m,) the plant's taut set at the last substep (warm start)
     r_est: jax.Array
@@ -184,7 +183,59 @@ class _Carry(NamedTuple):
     exhausted: jax.Array
     timeout: jax.Array
     since_retight: jax.Array  # control steps since the last re-tightening
-    met: _Metrics
+    acc: dict  # the metric accumulators (jaxcable.recovery.metrics)
+
+
+class Sensed(NamedTuple):
+    r"""Stage :func:`sense`: the estimates and the transitions that need no plan."""
+
+    r_est: jax.Array
+    v_est: jax.Array
+    phase: jax.Array
+    v_perp: jax.Array
+    end_connect: jax.Array
+    timeout: jax.Array
+
+
+class Transition(NamedTuple):
+    r"""Stage :func:`transition`: the phases and the line after this step's events."""
+
+    phase: jax.Array  # after this step: the phase whose command the step applies
+    line: LineState
+    t_line: jax.Array
+    t_hold: jax.Array
+    hold_target: jax.Array
+    exhausted: jax.Array  # the replan budget ran out at this step
+    to_hold: jax.Array  # the strategy ends at this step
+    in_line: jax.Array  # the line's state is live (its limits are recorded)
+
+
+class Command(NamedTuple):
+    r"""Stage :func:`command`: the commanded acceleration ``a``, the applied torques ``c``
+    (clipped), the plant's live set ``alive_p``, and what the clips cost."""
+
+    a: jax.Array
+    c: jax.Array
+    alive_p: jax.Array
+    clipped: jax.Array  # commanded tensions clipped to their bounds
+    shortfall: jax.Array  # the force the clipped tensions miss [N]
+    short_sq: jax.Array  # its square [N^2] (smooth)
+    demand: jax.Array  # (m,) unclipped torques [N m]
+    beyond: jax.Array  # (m,) demand beyond [c_min, c_max] (negative inside) [N m]
+    live_motor: jax.Array  # (m,) bool: a live, coupled motor the controller drives
+
+
+class PlantOut(NamedTuple):
+    r"""Stage :func:`plant_substeps`: the state at the end of the step, the taut set, and per
+    substep the tensions ``taus`` and taut sets ``tauts`` (substeps, m); ``retight``: a live
+    cable snapped taut again; ``lcp_res``: the step's largest LCP residual."""
+
+    state: PlantState
+    taut: jax.Array
+    taus: jax.Array
+    tauts: jax.Array
+    retight: jax.Array
+    lcp_res: jax.Array
 
 
 def _distribute(robot, r, a, alive):
@@ -233,6 +284,16 @@ def _connect_fn(robot, settings):
     return partial(connect_iterative, robot, angles=settings.angles, actuator=settings.actuator)
 
 
+def nominal_state(robot: CableRobot, case: FailureCase, l0, t) -> PlantState:
+    r"""The nominal motion before the failure, prescribed (one sample): ``r(t) = r_fail +
+    v_fail (t - t_fail)`` at constant velocity, the motors' angles and speeds those of the
+    taut cables (eqs. 6, 12). Prescribed, not simulated (changed in 0.3), so that the state
+    at the failure is the stored ``(r_fail, v_fail)`` exactly, wherever the line before it
+    passes."""
+    r = case.r_fail + case.v_fail * (t - case.t_fail)
+    return rest_state(robot, r, case.v_fail, l0)[0]
+
+
 def _init(robot, case: FailureCase, settings: Settings):
     """The carry at t = 0 and the calibration lengths for one case."""
     m = robot.n_cables
@@ -240,33 +301,9 @@ def _init(robot, case: FailureCase, settings: Settings):
     r_start = case.r_fail - case.v_fail * case.t_fail
     plant0, l0 = rest_state(robot, r_start, case.v_fail)
     nan = jnp.asarray(jnp.nan, dtype)
-    zero_i = jnp.zeros((), jnp.int32)
     zero = jnp.zeros((), dtype)
-    met = _Metrics(
-        clipped=zero_i,
-        shortfall=zero,
-        saturated=zero_i,
-        demand=zero,
-        excess=zero,
-        violations=zero_i,
-        retight=zero_i,
-        retight_peak=zero,
-        connect_failed=zero_i,
-        infeasible=zero_i,
-        planner_clipped=zero_i,
-        min_tau=jnp.asarray(jnp.inf, dtype),
-        max_tau=jnp.asarray(-jnp.inf, dtype),
-        lcp_res=zero,
-        end_err=nan,
-        end_speed=nan,
-        t_in=nan,
-        j_track=zero,
-        j_torque=zero,
-        j_short=zero,
-        j_slack=zero,
-    )
     line0 = line_plan(r_start, case.v_fail, case.sp, zero, jnp.ones((), dtype))
-    carry = _Carry(
+    carry = Carry(
         plant=plant0,
         taut=jnp.ones(m, dtype),
         r_est=r_start,
@@ -278,22 +315,14 @@ def _init(robot, case: FailureCase, settings: Settings):
         exhausted=jnp.zeros((), bool),
         timeout=jnp.zeros((), bool),
         since_retight=jnp.asarray(1 << 20, jnp.int32),
-        met=met,
+        acc=init_accumulators(dtype),
     )
     return carry, l0
 
 
-class _Sensed(NamedTuple):
-    r_est: jax.Array
-    v_est: jax.Array
-    phase: jax.Array
-    v_perp: jax.Array
-    end_connect: jax.Array
-    timeout: jax.Array
-
-
-def _sense(robot, settings, case, l0, carry: _Carry, t) -> _Sensed:
-    """Sensing and the phase transitions that do not need a plan (one sample)."""
+def sense(ctx: StepContext, case, l0, carry: Carry) -> Sensed:
+    """Stage 1 (one sample): sensing (section 4.1) and the transitions that need no plan."""
+    robot, settings, t = ctx.robot, ctx.settings, ctx.t
     m = robot.n_cables
     dtype = robot.anchors.dtype
     detected = t >= case.t_fail + settings.detection_delay
@@ -310,7 +339,7 @@ def _sense(robot, settings, case, l0, carry: _Carry, t) -> _Sensed:
     connecting = phase == Phase.CONNECTING
     reached = connecting & (v_perp < settings.connect_threshold)
     timeout = connecting & ~reached & (since >= settings.max_connect_s)
-    return _Sensed(r_est, v_est, phase, v_perp, reached | timeout, timeout)
+    return Sensed(r_est, v_est, phase, v_perp, reached | timeout, timeout)
 
 
 def _line_kwargs(settings):
@@ -334,36 +363,18 @@ def _vm(f):
     return jax.vmap(f, in_axes=BATCH, out_axes=BATCH)
 
 
-class _Transition(NamedTuple):
-    phase: jax.Array  # after this step
-    phase_cmd: jax.Array  # whose command this step uses (before the switch to HOLD)
-    line: LineState
-    t_line: jax.Array
-    t_hold: jax.Array
-    hold_target: jax.Array
-    exhausted: jax.Array  # the replan budget ran out at this step
-    to_hold: jax.Array
-    in_line: jax.Array
-
-
-def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
-    r"""One control step of the whole batch (batch axis last everywhere)."""
-    m = robot.n_cables
-    dtype = robot.anchors.dtype
-    dt = 1.0 / settings.rate
-    h = dt / settings.substeps
-    t = k * dt
-    stab = settings.stab_omega
+def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineStep:
+    r"""Stage 2 (the batch, batch axis last): the line's step for every sample (one limit
+    evaluation each), and planning only for the samples whose event fired
+    (:func:`jaxcable.batching.masked_map`): the connecting path ended (plan from the measured
+    velocity, then advance the new line) or the end effector stopped off the SP (plan from
+    rest at the stop). At most one plan per sample and step. Planning in two passes: the
+    paper's law first (18 limit evaluations); the full search (642) only where that law is not
+    admissible (where it is, it is what the search returns)."""
+    robot, settings, t, block = ctx.robot, ctx.settings, ctx.t, ctx.block
     kwargs = _line_kwargs(settings)
 
-    sensed = _vm(lambda c, l, cr: _sense(robot, settings, c, l, cr, t))(cases, l0, carry)
-
-    # The line for every sample (cheap: one limit evaluation each), then the planning pass only
-    # for the samples whose event fired: the connecting path ended (plan from the measured
-    # velocity, then advance the new line) or the end effector stopped off the SP (plan from
-    # rest at the stop). At most one plan per sample and step: a line that just started does
-    # not also re-plan at that step.
-    def advance(case, line, s: _Sensed):
+    def advance(case, line, s: Sensed):
         lim = _limits_fn(robot, case.broken, settings)
         step = line_advance(line, s.r_est, s.v_est, t, case.sp, lim, **kwargs)
         need = s.end_connect | ((s.phase == Phase.LINE) & step.replan)
@@ -371,118 +382,137 @@ def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
 
     adv, need = _vm(advance)(cases, carry.line, sensed)
 
-    # Planning in two passes: the paper's law first (18 limit evaluations); the full search
-    # (642) only where that law is not admissible. Where it is, it is what the search returns.
-    def plan_first(case, s: _Sensed):
-        lim = _limits_fn(robot, case.broken, settings)
-        v_plan = jnp.where(s.end_connect, s.v_est, 0.0 * s.v_est)
-        return line_plan_first(lim, s.r_est, v_plan, case.sp, t)
+    def plan_with(planner):
+        def plan(case, s: Sensed):
+            lim = _limits_fn(robot, case.broken, settings)
+            v_plan = jnp.where(s.end_connect, s.v_est, 0.0 * s.v_est)
+            return planner(lim, s.r_est, v_plan, case.sp, t)
 
-    def plan_full(case, s: _Sensed):
-        lim = _limits_fn(robot, case.broken, settings)
-        v_plan = jnp.where(s.end_connect, s.v_est, 0.0 * s.v_est)
-        return line_plan_checked(lim, s.r_est, v_plan, case.sp, t)
+        return plan
 
     no_plan = (carry.line, jnp.zeros(need.shape, bool))
-    plan, ok = masked_map(plan_first, need, (cases, sensed), no_plan, block, axis=BATCH)
-    plan, _ = masked_map(plan_full, need & ~ok, (cases, sensed), (plan, ok), block, axis=BATCH)
+    args = (cases, sensed)
+    plan, ok = masked_map(plan_with(line_plan_first), need, args, no_plan, block, axis=BATCH)
+    plan, _ = masked_map(
+        plan_with(line_plan_checked), need & ~ok, args, (plan, ok), block, axis=BATCH
+    )
 
-    def event(case, s: _Sensed, adv_: LineStep, plan_: LineState):
+    def event(case, s: Sensed, adv_: LineStep, plan_: LineState):
         lim = _limits_fn(robot, case.broken, settings)
         started = line_advance(plan_, s.r_est, s.v_est, t, case.sp, lim, **kwargs)
         back = line_replan(adv_, plan_, t)
         return jax.tree_util.tree_map(lambda a, b: jnp.where(s.end_connect, a, b), started, back)
 
-    lout = masked_map(event, need, (cases, sensed, adv, plan), adv, block, axis=BATCH)
+    return masked_map(event, need, (cases, sensed, adv, plan), adv, block, axis=BATCH)
 
-    def transition(cr: _Carry, s: _Sensed, lo: LineStep) -> _Transition:
-        phase = jnp.where(s.end_connect, Phase.LINE, s.phase)
-        in_line = phase == Phase.LINE
-        exhausted = in_line & lo.exhausted
-        to_hold = in_line & (lo.done | lo.exhausted)
-        return _Transition(
-            phase=jnp.where(to_hold, Phase.HOLD, phase),
-            phase_cmd=phase,
-            line=jax.tree_util.tree_map(lambda a, b: jnp.where(in_line, a, b), lo.state, cr.line),
-            t_line=jnp.where(s.end_connect, t, cr.t_line),
-            t_hold=jnp.where(to_hold & jnp.isnan(cr.t_hold), t, cr.t_hold),
-            hold_target=jnp.where(exhausted, s.r_est, cr.hold_target),
-            exhausted=exhausted,
-            to_hold=to_hold,
-            in_line=in_line,
-        )
 
-    tr = _vm(transition)(carry, sensed, lout)
+def transition(ctx: StepContext, carry: Carry, s: Sensed, lo: LineStep) -> Transition:
+    r"""Stage 3 (one sample): the phase after this step's events. The connecting path hands
+    over to the line when it ends; the line hands over to the hold when its law is over or it
+    stopped off the SP with no law left (``exhausted``: the hold then keeps the stop point)."""
+    t = ctx.t
+    phase = jnp.where(s.end_connect, Phase.LINE, s.phase)
+    in_line = phase == Phase.LINE
+    exhausted = in_line & lo.exhausted
+    to_hold = in_line & (lo.done | lo.exhausted)
+    return Transition(
+        phase=jnp.where(to_hold, Phase.HOLD, phase),
+        line=jax.tree_util.tree_map(lambda a, b: jnp.where(in_line, a, b), lo.state, carry.line),
+        t_line=jnp.where(s.end_connect, t, carry.t_line),
+        t_hold=jnp.where(to_hold & jnp.isnan(carry.t_hold), t, carry.t_hold),
+        hold_target=jnp.where(exhausted, s.r_est, carry.hold_target),
+        exhausted=exhausted,
+        to_hold=to_hold,
+        in_line=in_line,
+    )
 
-    # The connecting path, for the samples in it (after this step's transitions).
+
+def connecting_path(ctx: StepContext, cases, sensed: Sensed, tr: Transition) -> Connect:
+    r"""Stage 4 (the batch): the connecting path (the LP of eq. 18 or the iterative method)
+    for the samples in it after this step's transitions; a zero force elsewhere."""
+    robot, settings = ctx.robot, ctx.settings
+    dtype = robot.anchors.dtype
     connecting = tr.phase == Phase.CONNECTING
     connect = _connect_fn(robot, settings)
     batch = connecting.shape[0]
     default = Connect(
         force=jnp.zeros((3, batch), dtype),
-        tau=jnp.zeros((m, batch), dtype),
+        tau=jnp.zeros((robot.n_cables, batch), dtype),
         ok=jnp.ones((batch,), bool),
         angle=jnp.zeros((batch,), dtype),
+        fallback=jnp.zeros((batch,), bool),
     )
     # Many samples connect at once (failures at one time): larger blocks for this pass.
-    conn = masked_map(
+    return masked_map(
         lambda c, s: connect(s.r_est, s.v_est, c.sp, c.broken),
         connecting,
         (cases, sensed),
         default,
-        min(8 * block, batch),
+        min(8 * ctx.block, batch),
         axis=BATCH,
     )
 
-    def command(case, s: _Sensed, tr_: _Transition, a_along, cn):
-        failed = t >= case.t_fail
-        detected = t >= case.t_fail + settings.detection_delay
-        alive_after = (jnp.arange(m) != case.broken).astype(dtype)
-        alive_p = jnp.where(failed, alive_after, 1.0)
-        alive_c = jnp.where(detected, alive_after, 1.0)
-        r_est, v_est, ln = s.r_est, s.v_est, tr_.line
-        r_ref = case.r_fail + case.v_fail * (t - case.t_fail)
-        a_nom = settings.kp * (r_ref - r_est) + settings.kd * (case.v_fail - v_est)
-        off = r_est - ln.origin - mdot(r_est - ln.origin, ln.d) * ln.d
-        v_off = v_est - mdot(v_est, ln.d) * ln.d
-        a_line = a_along * ln.d - settings.kp_line * off - settings.kd_line * v_off
-        a_hold = settings.kp * (tr_.hold_target - r_est) - settings.kd * v_est
-        ph_cmd, ph = tr_.phase_cmd, tr_.phase
-        a = jnp.select(
-            [ph_cmd == Phase.NOMINAL, ph_cmd == Phase.CONNECTING, ph == Phase.LINE],
-            [a_nom, cn.force / robot.mass, a_line],
-            a_hold,
-        )
-        tau_raw, tau_cmd, shortfall, short_sq = _distribute(robot, r_est, a, alive_c)
-        use_conn = (ph == Phase.CONNECTING) & cn.ok
-        tau_cmd = jnp.where(use_conn, cn.tau, tau_cmd)
-        clipped = ~use_conn & rany(jnp.abs(tau_raw - tau_cmd) > 1e-6)
-        shortfall = jnp.where(use_conn, 0.0, shortfall)
-        short_sq = jnp.where(use_conn, 0.0, short_sq)
-        # The acceleration the (clipped) tensions give: the torques of eq. 7 are computed for
-        # it, so that the plant's tensions follow the commanded ones instead of fighting them.
-        u_est, _ = unit_vectors(robot.anchors, r_est)
-        a_ach = vecmat(alive_c * tau_cmd, u_est) / robot.mass + robot.gravity
-        demand = _torques(robot, r_est, v_est, a_ach, tau_cmd)
-        live_motor = alive_c * alive_p > 0
-        beyond = jnp.maximum(robot.c_min - demand, demand - robot.c_max)
-        sat = rany(live_motor & (beyond > 1e-9))
-        c = jnp.clip(demand, robot.c_min, robot.c_max) * alive_c * alive_p
-        return _Command(
-            a, c, alive_p, clipped, shortfall, short_sq, sat, demand, beyond, live_motor
-        )
 
-    cmd = _vm(command)(cases, sensed, tr, lout.a_along, conn)
+def command(ctx: StepContext, case, s: Sensed, tr: Transition, a_along, cn: Connect) -> Command:
+    r"""Stage 5 (one sample): the phase's commanded acceleration (eq. 24 on the line), the
+    tensions closest to the middle of their bounds that give it (clipped to the bounds), and
+    the motor torques of eq. 7 for the acceleration the clipped tensions give (clipped to
+    ``[c_min, c_max]``). Every clip is returned with its size."""
+    robot, settings, t = ctx.robot, ctx.settings, ctx.t
+    m = robot.n_cables
+    dtype = robot.anchors.dtype
+    failed = t >= case.t_fail
+    detected = t >= case.t_fail + settings.detection_delay
+    alive_after = (jnp.arange(m) != case.broken).astype(dtype)
+    alive_p = jnp.where(failed, alive_after, 1.0)
+    alive_c = jnp.where(detected, alive_after, 1.0)
+    r_est, v_est, ln = s.r_est, s.v_est, tr.line
+    r_ref = case.r_fail + case.v_fail * (t - case.t_fail)
+    a_nom = settings.kp * (r_ref - r_est) + settings.kd * (case.v_fail - v_est)
+    off = r_est - ln.origin - mdot(r_est - ln.origin, ln.d) * ln.d
+    v_off = v_est - mdot(v_est, ln.d) * ln.d
+    a_line = a_along * ln.d - settings.kp_line * off - settings.kd_line * v_off
+    a_hold = settings.kp * (tr.hold_target - r_est) - settings.kd * v_est
+    ph = tr.phase
+    a = jnp.select(
+        [ph == Phase.NOMINAL, ph == Phase.CONNECTING, ph == Phase.LINE],
+        [a_nom, cn.force / robot.mass, a_line],
+        a_hold,
+    )
+    tau_raw, tau_cmd, shortfall, short_sq = _distribute(robot, r_est, a, alive_c)
+    use_conn = (ph == Phase.CONNECTING) & cn.ok
+    tau_cmd = jnp.where(use_conn, cn.tau, tau_cmd)
+    clipped = ~use_conn & rany(jnp.abs(tau_raw - tau_cmd) > _CLIP_EPS)
+    shortfall = jnp.where(use_conn, 0.0, shortfall)
+    short_sq = jnp.where(use_conn, 0.0, short_sq)
+    # The acceleration the (clipped) tensions give: the torques of eq. 7 are computed for it,
+    # so that the plant's tensions follow the commanded ones instead of fighting them.
+    u_est, _ = unit_vectors(robot.anchors, r_est)
+    a_ach = vecmat(alive_c * tau_cmd, u_est) / robot.mass + robot.gravity
+    demand = _torques(robot, r_est, v_est, a_ach, tau_cmd)
+    live_motor = alive_c * alive_p > 0
+    beyond = jnp.maximum(robot.c_min - demand, demand - robot.c_max)
+    c = jnp.clip(demand, robot.c_min, robot.c_max) * alive_c * alive_p
+    return Command(a, c, alive_p, clipped, shortfall, short_sq, demand, beyond, live_motor)
 
-    # Plant substeps: the warm-started LCP for everyone, the exact enumeration only where the
-    # taut set changed.
+
+def plant_substeps(ctx: StepContext, cases, l0, carry: Carry, cmd: Command) -> PlantOut:
+    r"""Stage 6 (the batch): ``substeps`` plant steps with the torques held
+    (:mod:`jaxcable.recovery.plant`): the warm-started LCP for everyone, the exact enumeration
+    only where the taut set changed. Before the failure the state at the end of the step is
+    the prescribed nominal motion (:func:`nominal_state`)."""
+    robot, settings, t, block = ctx.robot, ctx.settings, ctx.t, ctx.block
+    m = robot.n_cables
+    h = ctx.dt / settings.substeps
+    stab = settings.stab_omega
+
     def warm(st, c_, l_, alive, taut_prev):
         return plant_tensions_warm(robot, st, c_, l_, alive, stab, taut_prev)
 
     def exact(st, c_, l_, alive):
         return plant_tensions_exact(robot, st, c_, l_, alive, stab)
 
-    def advance_plant(case, st, c_, tau, taut, taut_prev, res, res_max, retight):
+    def advance(case, st, c_, tau, taut, taut_prev, res, res_max, retight):
         rdd, thdd = plant_accelerations(robot, st, c_, tau)
         st = plant_integrate(st, rdd, thdd, h)
         live = (t >= case.t_fail) & (jnp.arange(m) != case.broken)
@@ -495,91 +525,164 @@ def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
         tau, taut, res = masked_map(
             exact, ~ok, (st, cmd.c, l0, cmd.alive_p), (tau, taut, res), block, axis=BATCH
         )
-        st, res_max, retight = _vm(advance_plant)(
+        st, res_max, retight = _vm(advance)(
             cases, st, cmd.c, tau, taut, taut_prev, res, res_max, retight
         )
         return (st, taut, res_max, retight), (tau, taut)
 
-    init = (carry.plant, carry.taut, carry.met.lcp_res, jnp.zeros((batch,), bool))
+    batch = cmd.c.shape[-1]
+    zero = jnp.zeros((batch,), carry.plant.r.dtype)
+    init = (carry.plant, carry.taut, zero, jnp.zeros((batch,), bool))
     (st, taut, lcp_res, retight), (taus, tauts) = jax.lax.scan(
         sub, init, None, length=settings.substeps
     )
+    nominal = _vm(lambda c, l_: nominal_state(robot, c, l_, t + ctx.dt))(cases, l0)
+    before = ~(t >= cases.t_fail)
+    st = jax.tree_util.tree_map(lambda a, b: jnp.where(before, a, b), nominal, st)
+    return PlantOut(st, taut, taus, tauts, retight, lcp_res)
 
-    def metrics(
-        case,
-        cr: _Carry,
-        st_,
-        taus_,
-        lo: LineStep,
-        cm: _Command,
-        tr_: _Transition,
-        in_connect,
-        cn_ok,
-        rt,
-        res,
-    ):
-        met = cr.met
-        failed_ = t >= case.t_fail
-        live_after = failed_ & (jnp.arange(m) != case.broken)
-        since = jnp.where(rt, 0, jnp.minimum(cr.since_retight + 1, 1 << 20))
-        in_window = since * dt < RETIGHT_WINDOW_S
-        tau_live = jnp.where(live_after[None, :], taus_, jnp.nan)  # (substeps, m)
-        bad = (tau_live < robot.tau_min[None, :] - PLANT_TENSION_TOL) | (
-            tau_live > robot.tau_max[None, :] + PLANT_TENSION_TOL
-        )
-        bad = failed_ & rany(rany(bad)) & ~in_window
-        live_tau = jnp.where(live_after, tau_live, -jnp.inf)
-        peak = jnp.where(in_window & failed_, rnanmax(rnanmax(live_tau)), -jnp.inf)
-        tau_ok = jnp.where(in_window, jnp.nan, tau_live)
-        err = jnp.sqrt(mdot(st_.r - case.sp, st_.r - case.sp))
-        speed = jnp.sqrt(mdot(st_.v, st_.v))
-        inside = failed_ & (err < REACHED_POS) & (speed < REACHED_SPEED)
-        t_in = jnp.where(inside, jnp.where(jnp.isnan(met.t_in), t + dt, met.t_in), jnp.nan)
-        ended = tr_.to_hold & jnp.isnan(met.end_err)
-        counted = cm.live_motor & failed_
-        # The line's clips and infeasible points count while the line commands (not at the
-        # step where it hands over to the hold).
-        counting_line = (tr_.phase_cmd == Phase.LINE) & ~tr_.to_hold
+
+def phase_bucket(phase) -> jax.Array:
+    r"""The judged phase of a step after the failure (index into
+    :data:`jaxcable.recovery.metrics.PHASE_NAMES`) from the phase whose command it applies:
+    NOMINAL (the detection delay) and CONNECTING -> 0 (connecting path), LINE -> 1, HOLD -> 2."""
+    return jnp.clip(jnp.asarray(phase) - Phase.CONNECTING, 0, 2)
+
+
+def observe(
+    ctx: StepContext,
+    case,
+    carry: Carry,
+    tr: Transition,
+    lo: LineStep,
+    cn: Connect,
+    cmd: Command,
+    pl: PlantOut,
+    in_window,
+) -> dict:
+    r"""Stage 7a (one sample): this step's value of every accumulated row of the metrics table
+    (:data:`jaxcable.recovery.metrics.METRICS`). One tolerance policy: a limit is violated
+    beyond ``limit_tol`` times its range (torques: ``c_max - c_min``; tensions and force
+    shortfalls: ``tau_max - tau_min``)."""
+    robot, settings, dt = ctx.robot, ctx.settings, ctx.dt
+    m = robot.n_cables
+    tol_c = settings.limit_tol * (robot.c_max - robot.c_min)  # (m,) [N m]
+    tol_t = settings.limit_tol * (robot.tau_max - robot.tau_min)  # (m,) [N]
+    live = (jnp.arange(m) != case.broken)[None, :]  # (1, m): after the failure
+    taus = pl.taus  # (substeps, m)
+    tau_live = jnp.where(live, taus, jnp.nan)
+    outside = (taus < (robot.tau_min - tol_t)[None, :]) | (taus > (robot.tau_max + tol_t)[None, :])
+    slack = live & (pl.tauts == 0)
+    motor = cmd.live_motor
+    excess = jnp.where(motor, jnp.maximum(cmd.beyond, 0.0), 0.0)
+    st = pl.state
+    err2 = mdot(st.r - case.sp, st.r - case.sp)
+    err, speed = jnp.sqrt(err2), jnp.sqrt(mdot(st.v, st.v))
+    in_connect = tr.phase == Phase.CONNECTING
+    on_line = tr.phase == Phase.LINE
+    below = jnp.maximum(robot.tau_min[None, :] - taus, 0.0)
+    return {
+        "final_position_error_m": (err, tr.to_hold),
+        "final_speed_m_s": (speed, tr.to_hold),
+        "recovery_time_s": (ctx.t + dt, (err < REACHED_POS) & (speed < REACHED_SPEED)),
+        "torque_saturated_steps": rany(motor & (cmd.beyond > tol_c)),
+        "torque_excess_Nm": rmax(excess),
+        "max_torque_demand_Nm": rmax(jnp.where(motor, jnp.abs(cmd.demand), 0.0)),
+        "tension_clipped_steps": cmd.clipped,
+        "tension_shortfall_N": cmd.shortfall,
+        "tension_shortfall_steps": cmd.shortfall > rmax(tol_t),
+        "plant_tension_violations": rany(rany(live & outside)),
+        "slack_steps": rany(rany(slack)),
+        "retightenings": pl.retight,
+        "retightening_peak_N": jnp.where(in_window, rnanmax(rnanmax(tau_live)), -jnp.inf),
+        "min_live_tension_N": rnanmin(rnanmin(tau_live)),
+        "max_live_tension_N": rnanmax(rnanmax(tau_live)),
+        "connect_failed_steps": in_connect & ~cn.ok,
+        "connect_fallback_steps": in_connect & cn.ok & cn.fallback,
+        "line_infeasible_steps": on_line & ~jnp.isfinite(lo.lo),
+        "planner_clipped_steps": on_line & lo.clipped,
+        "lcp_residual": pl.lcp_res,
         # Smooth costs: plain sums of squares (no max, no count), so that their derivatives
-        # are those of the path. Plant tensions below tau_min (slack or nearly) over the
-        # substeps; torque demand beyond the limits of the live motors.
-        wait = jnp.where(failed_, dt, 0.0)
-        below = jnp.maximum(robot.tau_min[None, :] - taus_, 0.0)
-        slack = jnp.sum(jnp.where(live_after[None, :], below * below, 0.0)) / taus_.shape[0]
-        over = jnp.where(counted, jnp.maximum(cm.beyond, 0.0), 0.0)
-        new = _Metrics(
-            clipped=met.clipped + (failed_ & cm.clipped),
-            shortfall=jnp.maximum(met.shortfall, jnp.where(failed_, cm.shortfall, 0.0)),
-            saturated=met.saturated + (failed_ & cm.sat),
-            demand=jnp.maximum(met.demand, rmax(jnp.where(counted, jnp.abs(cm.demand), 0.0))),
-            excess=jnp.maximum(
-                met.excess, rmax(jnp.where(counted, jnp.maximum(cm.beyond, 0.0), 0.0))
-            ),
-            violations=met.violations + bad,
-            retight=met.retight + rt,
-            retight_peak=jnp.maximum(met.retight_peak, peak),
-            connect_failed=met.connect_failed + (in_connect & ~cn_ok),
-            infeasible=met.infeasible + (counting_line & ~jnp.isfinite(lo.lo)),
-            planner_clipped=met.planner_clipped + (counting_line & lo.clipped),
-            min_tau=jnp.fmin(met.min_tau, rnanmin(rnanmin(tau_ok))),
-            max_tau=jnp.fmax(met.max_tau, rnanmax(rnanmax(tau_ok))),
-            lcp_res=res,
-            end_err=jnp.where(ended, err, met.end_err),
-            end_speed=jnp.where(ended, speed, met.end_speed),
-            t_in=t_in,
-            j_track=met.j_track + wait * mdot(st_.r - case.sp, st_.r - case.sp),
-            j_torque=met.j_torque + wait * jnp.sum(over * over),
-            j_short=met.j_short + wait * cm.short_sq,
-            j_slack=met.j_slack + wait * slack,
-        )
-        return new, since
+        # are those of the path.
+        "tracking_cost": dt * err2,
+        "torque_excess_cost": dt * jnp.sum(excess * excess),
+        "shortfall_cost": dt * cmd.short_sq,
+        "slack_cost": dt * jnp.sum(jnp.where(live, below * below, 0.0)) / taus.shape[0],
+    }
 
-    met, since = _vm(metrics)(
-        cases, carry, st, taus, lout, cmd, tr, connecting, conn.ok, retight, lcp_res
+
+def update_metrics(ctx: StepContext, case, carry: Carry, tr: Transition, lo, cn, cmd, pl):
+    r"""Stage 7 (one sample): the metric update, ``(accumulators, steps since the last
+    re-tightening)``: :func:`observe`, then :func:`jaxcable.recovery.metrics.accumulate` by
+    the table, the step attributed to the phase whose command it applied
+    (:func:`phase_bucket`), judged only after the failure."""
+    since = jnp.where(pl.retight, 0, jnp.minimum(carry.since_retight + 1, 1 << 20))
+    in_window = since * ctx.dt < RETIGHT_WINDOW_S
+    obs = observe(ctx, case, carry, tr, lo, cn, cmd, pl, in_window)
+    acc = accumulate(carry.acc, obs, phase_bucket(tr.phase), ctx.t >= case.t_fail)
+    return acc, since
+
+
+def finalize(case, settings: Settings, last: Carry) -> Summary:
+    r"""The :class:`Summary` of one sample from its last carry: the accumulated rows, and the
+    rows the table marks ``final`` (the verdict)."""
+    acc = last.acc
+    t_detect = case.t_fail + settings.detection_delay
+    nan = jnp.asarray(jnp.nan, acc["final_position_error_m"].dtype)
+    unfinished = last.phase != Phase.HOLD
+    reached = (
+        (acc["final_position_error_m"] < REACHED_POS)
+        & (acc["final_speed_m_s"] < REACHED_SPEED)
+        & ~last.exhausted
+        & ~unfinished
     )
-    new = _Carry(
-        plant=st,
-        taut=taut,
+
+    def phase_violated(i):
+        return (
+            (acc["torque_saturated_steps"][i] > 0)
+            | (acc["tension_shortfall_steps"][i] > 0)
+            | (acc["plant_tension_violations"][i] > 0)
+        )
+
+    in_connect = phase_violated(0) | (acc["connect_failed_steps"] > 0)
+    in_line = phase_violated(1) | (acc["line_infeasible_steps"] > 0)
+    violated = in_connect | in_line
+    first = jnp.where(in_connect, 1, jnp.where(in_line, 2, 0)).astype(jnp.int32)
+    final = {
+        "reached_sp": reached,
+        "clean": reached & ~violated & ~last.timeout,
+        "limits_violated": violated,
+        "first_violation_phase": first,
+        "strategy_unfinished": unfinished,
+        "connect_timeout": last.timeout,
+        "replan_exhausted": last.exhausted,
+        "recovery_time_s": jnp.where(reached, acc["recovery_time_s"] - case.t_fail, nan),
+        "strategy_time_s": last.t_hold - case.t_fail,
+        "connecting_path_s": last.t_line - t_detect,
+        "hold_position_error_m": jnp.sqrt(mdot(last.plant.r - case.sp, last.plant.r - case.sp)),
+        "hold_speed_m_s": jnp.sqrt(mdot(last.plant.v, last.plant.v)),
+        "scenario": last.line.scenario,
+        "replans": last.line.replans,
+    }
+    return summary_from(acc, final)
+
+
+def _step(robot, settings, block, cases, l0, carry: Carry, k, record: bool):
+    r"""One control step of the whole batch (batch axis last everywhere): the stages in order."""
+    dt = 1.0 / settings.rate
+    ctx = StepContext(robot, settings, k * dt, dt, block)
+    sensed = _vm(lambda c, l_, cr: sense(ctx, c, l_, cr))(cases, l0, carry)
+    lout = plan_events(ctx, cases, carry, sensed)
+    tr = _vm(lambda cr, s, lo: transition(ctx, cr, s, lo))(carry, sensed, lout)
+    conn = connecting_path(ctx, cases, sensed, tr)
+    cmd = _vm(lambda c, s, tr_, a, cn: command(ctx, c, s, tr_, a, cn))(
+        cases, sensed, tr, lout.a_along, conn
+    )
+    pl = plant_substeps(ctx, cases, l0, carry, cmd)
+    acc, since = _vm(lambda *a: update_metrics(ctx, *a))(cases, carry, tr, lout, conn, cmd, pl)
+    new = Carry(
+        plant=pl.state,
+        taut=pl.taut,
         r_est=sensed.r_est,
         phase=tr.phase,
         line=tr.line,
@@ -589,89 +692,26 @@ def _step(robot, settings, block, cases, l0, carry: _Carry, k, record: bool):
         exhausted=carry.exhausted | tr.exhausted,
         timeout=carry.timeout | (sensed.timeout & sensed.end_connect),
         since_retight=since,
-        met=met,
+        acc=acc,
     )
     if not record:
         return new, None
-    nan = jnp.asarray(jnp.nan, dtype)
+    nan = jnp.asarray(jnp.nan, robot.anchors.dtype)
     out = Trajectory(
-        t=jnp.broadcast_to(t + dt, (batch,)),
-        r=st.r,
-        v=st.v,
+        t=jnp.broadcast_to(ctx.t + dt, sensed.phase.shape),
+        r=pl.state.r,
+        v=pl.state.v,
         r_est=sensed.r_est,
-        tau=taus[-1],
+        tau=pl.taus[-1],
         c=cmd.c,
         a_cmd=cmd.a,
         phase=tr.phase,
         lo=jnp.where(tr.in_line, lout.lo, nan),
         hi=jnp.where(tr.in_line, lout.hi, nan),
         v_perp=sensed.v_perp,
-        taut=tauts[-1] > 0,
+        taut=pl.tauts[-1] > 0,
     )
     return new, out
-
-
-class _Command(NamedTuple):
-    a: jax.Array
-    c: jax.Array
-    alive_p: jax.Array
-    clipped: jax.Array
-    shortfall: jax.Array
-    short_sq: jax.Array
-    sat: jax.Array
-    demand: jax.Array
-    beyond: jax.Array
-    live_motor: jax.Array
-
-
-def _summary(robot, cases: FailureCase, settings: Settings, last: _Carry) -> Summary:
-    met = last.met
-    t_detect = cases.t_fail + settings.detection_delay
-    reached = (met.end_err < REACHED_POS) & (met.end_speed < REACHED_SPEED) & ~last.exhausted
-    violated = (
-        (met.saturated > 0)
-        | (met.shortfall > SHORTFALL_TOL)
-        | (met.violations > 0)
-        | (met.infeasible > 0)
-        | (met.connect_failed > 0)
-    )
-    err = jnp.sqrt(jnp.sum((last.plant.r - cases.sp) ** 2, axis=0))  # (3, B): batch last
-    speed = jnp.sqrt(jnp.sum(last.plant.v**2, axis=0))
-    nan = jnp.asarray(jnp.nan, met.end_err.dtype)
-    return Summary(
-        reached_sp=reached,
-        clean=reached & ~violated & ~last.timeout,
-        final_position_error_m=met.end_err,
-        final_speed_m_s=met.end_speed,
-        recovery_time_s=jnp.where(reached, met.t_in - cases.t_fail, nan),
-        strategy_time_s=last.t_hold - cases.t_fail,
-        connecting_path_s=last.t_line - t_detect,
-        hold_position_error_m=err,
-        hold_speed_m_s=speed,
-        min_live_tension_N=met.min_tau,
-        max_live_tension_N=met.max_tau,
-        max_torque_demand_Nm=met.demand,
-        torque_excess_Nm=met.excess,
-        limits_violated=violated,
-        tension_clipped_steps=met.clipped,
-        tension_shortfall_N=met.shortfall,
-        torque_saturated_steps=met.saturated,
-        plant_tension_violations=met.violations,
-        retightenings=met.retight,
-        retightening_peak_N=jnp.where(met.retight > 0, met.retight_peak, nan),
-        connect_failed_steps=met.connect_failed,
-        connect_timeout=last.timeout,
-        line_infeasible_steps=met.infeasible,
-        planner_clipped_steps=met.planner_clipped,
-        replan_exhausted=last.exhausted,
-        lcp_residual=met.lcp_res,
-        scenario=last.line.scenario,
-        replans=last.line.replans,
-        tracking_cost=met.j_track,
-        torque_excess_cost=met.j_torque,
-        shortfall_cost=met.j_short,
-        slack_cost=met.j_slack,
-    )
 
 
 @partial(jax.jit, static_argnames=("record", "block"))
@@ -704,7 +744,9 @@ def rollout(
         return _step(robot, settings, block, cases, l0, carry, k, record)
 
     last, traj = jax.lax.scan(body, carry0, jnp.arange(settings.steps))
-    summary = _summary(robot, cases, settings, last)
+    summary = jax.vmap(lambda c, cr: finalize(c, settings, cr), in_axes=BATCH, out_axes=0)(
+        cases, last
+    )
     if record:  # (steps, ..., B) -> (B, steps, ...)
         traj = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), traj)
     return traj, summary

@@ -98,7 +98,7 @@ class FailureCase:
 CONNECT_METHODS = ("lp", "iterative")
 LIMITS_METHODS = ("exact", "iterative")
 _POSITIVE = ("connect_threshold", "max_connect_s", "kp", "kd", "kp_line", "kd_line", "stab_omega")
-_NON_NEGATIVE = ("detection_delay", "limits_resolution")
+_NON_NEGATIVE = ("detection_delay", "limits_resolution", "limit_tol")
 
 
 @jax.tree_util.register_dataclass
@@ -115,6 +115,10 @@ class Settings:
         limits_resolution: positions along the line are rounded down to this step for the
             acceleration limits [m] (0: exact position).
         stab_omega: constraint stabilisation of the plant [rad/s].
+        limit_tol: the one tolerance of the verdict: a limit is violated when exceeded by
+            more than ``limit_tol`` times its range (torques ``c_max - c_min``, tensions and
+            force shortfalls ``tau_max - tau_min``); sizes are reported raw
+            (:mod:`jaxcable.recovery.metrics`).
         connect: ``"lp"`` or ``"iterative"`` (static).
         limits_method: ``"exact"`` or ``"iterative"`` for the line's limits (static).
         actuator: plan with the actuator dynamics (the torque rows of eq. 17) in the line's
@@ -135,6 +139,7 @@ class Settings:
     kd_line: jax.Array = 40.0
     limits_resolution: jax.Array = 0.0
     stab_omega: jax.Array = 200.0
+    limit_tol: jax.Array = 0.01
     connect: str = _static("lp")
     limits_method: str = _static("exact")
     actuator: bool = _static(True)
@@ -236,84 +241,5 @@ class Trajectory(NamedTuple):
     taut: jax.Array
 
 
-class Summary(NamedTuple):
-    r"""The metrics of a rollout. They judge the **strategy** (connecting path and line), not
-    the hold controller that runs after it: the strategy ends when the line's law is over (or
-    when it stops off the SP with no new law left). Times in s, NaN where the event did not
-    happen; counts are control steps after the failure; tensions are the live cables' in the
-    plant after the failure.
-
-    Outcome:
-        reached_sp: at the end of the strategy, within 5 mm and 1 cm/s of the SP.
-        clean: reached_sp, nothing violated (``limits_violated`` False) and no connecting-path
-            timeout: **a clean recovery**.
-        final_position_error_m, final_speed_m_s: at the end of the strategy.
-        recovery_time_s: from the failure to the first time after which the end effector stays
-            within 5 mm and 1 cm/s of the SP to the end of the run (NaN if not reached_sp).
-        strategy_time_s: from the failure to the end of the strategy (the law's clock).
-        connecting_path_s: from the detection to the start of the line.
-        hold_position_error_m, hold_speed_m_s: at the end of the run, after the hold (the
-            hold's quality, reported apart from the strategy's).
-
-    Limits (a limit a command hit is counted and sized, never clipped out of sight):
-        min_live_tension_N, max_live_tension_N: plant tensions (outside re-tightening windows).
-        max_torque_demand_Nm: the largest |torque| a live motor was asked for, before the clip.
-        torque_excess_Nm: the largest amount by which a demand exceeded ``[c_min, c_max]``.
-        torque_saturated_steps: steps with a demand beyond the limits (clipped).
-        tension_clipped_steps, tension_shortfall_N: steps with commanded tensions clipped to
-            their bounds, and the largest force [N] the clipped tensions then missed.
-        plant_tension_violations: steps with a live plant tension outside the bounds by more
-            than 0.5 N, outside the windows after re-tightenings.
-        retightenings, retightening_peak_N: slack live cables snapping taut again, and the
-            largest tension in the 20 ms after one (the constraint stabilisation's artefact).
-        connect_failed_steps: connecting-path steps whose constraints could not be met.
-        connect_timeout: the connecting path ran out of time (``max_connect_s``).
-        line_infeasible_steps: line steps at points with no admissible acceleration.
-        planner_clipped_steps: line steps whose law asked for more than the limits (clipped).
-        replan_exhausted: the end effector stopped off the SP with no new law left.
-        lcp_residual: the largest relative violation of the plant's LCP conditions.
-        limits_violated: torque saturated, a tension shortfall above 0.5 N, a plant tension
-            violation, an infeasible line step, or a failed connecting-path step.
-        scenario: the worst scenario met on the line
-            (:class:`~jaxcable.recovery.planner.Scenario`); replans: new laws after the first.
-
-    Smooth costs (time integrals after the failure, to the end of the run; the terms of the
-    design objective, :mod:`jaxcable.design.objectives`):
-        tracking_cost: ``int |r - r_SP|^2 dt`` [m^2 s].
-        torque_excess_cost: ``int sum_live (demand beyond [c_min, c_max])^2 dt`` [N^2 m^2 s].
-        shortfall_cost: ``int (tension shortfall)^2 dt`` [N^2 s].
-        slack_cost: ``int sum_live (tau_min - tau)_+^2 dt`` of the plant tensions [N^2 s].
-    """
-
-    reached_sp: jax.Array
-    clean: jax.Array
-    final_position_error_m: jax.Array
-    final_speed_m_s: jax.Array
-    recovery_time_s: jax.Array
-    strategy_time_s: jax.Array
-    connecting_path_s: jax.Array
-    hold_position_error_m: jax.Array
-    hold_speed_m_s: jax.Array
-    min_live_tension_N: jax.Array
-    max_live_tension_N: jax.Array
-    max_torque_demand_Nm: jax.Array
-    torque_excess_Nm: jax.Array
-    limits_violated: jax.Array
-    tension_clipped_steps: jax.Array
-    tension_shortfall_N: jax.Array
-    torque_saturated_steps: jax.Array
-    plant_tension_violations: jax.Array
-    retightenings: jax.Array
-    retightening_peak_N: jax.Array
-    connect_failed_steps: jax.Array
-    connect_timeout: jax.Array
-    line_infeasible_steps: jax.Array
-    planner_clipped_steps: jax.Array
-    replan_exhausted: jax.Array
-    lcp_residual: jax.Array
-    scenario: jax.Array
-    replans: jax.Array
-    tracking_cost: jax.Array
-    torque_excess_cost: jax.Array
-    shortfall_cost: jax.Array
-    slack_cost: jax.Array
+# The metrics of a rollout: made from the metrics table (jaxcable.recovery.metrics).
+from jaxcable.recovery.metrics import Summary  # noqa: E402

@@ -8,6 +8,8 @@ r"""The paper comparison of Figs. 5-7, computed from sweep datasets (never typed
 
 from __future__ import annotations
 
+import textwrap
+
 import numpy as np
 
 from jaxcable.chunks import decode_attr
@@ -229,6 +231,36 @@ paper's 28 to within {f(abs(wi["max_a_max"] - PAPER["max_with"]))} m/s^2. {zone}
 
 #: Fig. 8 of the paper: start distances [m] and the scenario it shows at each.
 FIG8 = {1.3: 1, 1.7: 2, 2.2: 3}
+#: The paper's first stop past the SP from the 2.2 m start of Fig. 8 [m].
+PAPER_FIG8_STOP = 0.7
+#: The two limit sets of the Fig. 8 comparison: name -> ``Settings.actuator`` (with the torque
+#: rows of eq. 17, or the tension-only limits of the paper's previous method).
+FIG8_LIMITS = {"actuator": True, "tension_only": False}
+
+
+def fig8_line(tr) -> dict:
+    r"""What the Fig. 8 table shows of one :class:`~jaxcable.recovery.rollout.LineTrace`:
+    ``scenario``, ``stop`` (first stop past the SP [m], scenario 3 only, else None),
+    ``replans`` (new laws), and the steps of the line with no admissible acceleration
+    (``infeasible_steps``, with the distances to the SP where they start and end,
+    ``infeasible_from``, ``infeasible_to`` [m]). The trace's limits are NaN both where the
+    limits LP is infeasible and after the line; steps up to the last finite limit are on the
+    line."""
+    x, lo = np.asarray(tr.x), np.asarray(tr.lo)
+    scenario = int(tr.scenario)
+    finite = np.flatnonzero(np.isfinite(lo))
+    on_line = np.arange(finite[-1] + 1) if finite.size else np.arange(0)
+    bad = on_line[~np.isfinite(lo[on_line])]
+    return {
+        "scenario": scenario,
+        "stop": -float(np.min(x)) if scenario == 3 else None,
+        "replans": int(tr.replans),
+        "infeasible_steps": int(bad.size),
+        "infeasible_from": float(x[bad[0]]) if bad.size else None,
+        "infeasible_to": float(x[bad[-1]]) if bad.size else None,
+    }
+
+
 #: The paper's connecting-path durations [s] (Fig. 15).
 PAPER_CONNECT = {"cmin_1.1": 0.058, "cmin_1.4": 0.051}
 
@@ -236,7 +268,9 @@ PAPER_CONNECT = {"cmin_1.1": 0.058, "cmin_1.4": 0.051}
 def recovery_markdown(runs: dict, fig8: dict) -> str:
     r"""The README's recovery comparison (Markdown). ``runs``: case name (``"paper_case"``,
     ``"cmin_1.1"``, ``"cmin_1.4"``, ``"taumax_32"``, ``"taumax_37"``) -> ``(summary dict,
-    rollout dataset)``; ``fig8``: start distance -> :class:`~jaxcable.simulate.LineTrace`."""
+    rollout dataset)``; ``fig8``: limit set of :data:`FIG8_LIMITS` -> start distance ->
+    :class:`~jaxcable.recovery.rollout.LineTrace`
+    (:func:`~jaxcable.report.figures.recovery_results`)."""
 
     def f(x, nd=3):
         return "n/a" if x is None else f"{x:.{nd}f}"
@@ -260,11 +294,52 @@ def recovery_markdown(runs: dict, fig8: dict) -> str:
     c11 = runs["cmin_1.1"][0]["connecting_path_s"]
     c14 = runs["cmin_1.4"][0]["connecting_path_s"]
     ratio = 100 * (c11 / c14 - 1) if c11 and c14 else float("nan")
+    lines = {k: {d: fig8_line(tr) for d, tr in fig8[k].items()} for k in FIG8_LIMITS}
+
+    def cells(li):
+        stop = "-" if li["stop"] is None else f"{li['stop']:.2f} m"
+        none = (
+            "-"
+            if not li["infeasible_steps"]
+            else f"from {li['infeasible_from']:.2f} to {li['infeasible_to']:.2f} m before the SP "
+            f"({li['infeasible_steps']} steps)"
+        )
+        return f"{li['scenario']} | {stop} | {li['replans']} | {none}"
+
     fig8_rows = "\n".join(
-        f"| {d:g} | {FIG8.get(d, '-')} | {int(tr.scenario)} | "
-        + (f"{-float(np.min(np.asarray(tr.x))):.2f} m" if int(tr.scenario) == 3 else "-")
-        + f" | {int(tr.replans)} |"
-        for d, tr in fig8.items()
+        f"| {d:g} | {FIG8.get(d, '-')} | {cells(lines['actuator'][d])} | "
+        f"{cells(lines['tension_only'][d])} |"
+        for d in fig8["actuator"]
+    )
+    act, ten = lines["actuator"], lines["tension_only"]
+    far, mid = max(FIG8), sorted(FIG8)[1]
+    act_bad = [d for d, li in act.items() if li["infeasible_steps"]]
+    if act_bad and not any(li["infeasible_steps"] for li in ten.values()) and ten[far]["stop"]:
+        li = act[act_bad[-1]]
+        then = "" if li["stop"] is None else f" and then stops {li['stop']:.2f} m past the SP"
+        fig8_verdict = (
+            f"The paper's Fig. 8 was most likely drawn with the tension-only limits (its previous "
+            f"method): with them every start has an admissible acceleration all along the line "
+            f"and the {far:g} m start stops {ten[far]['stop']:.2f} m past the SP (paper "
+            f"{PAPER_FIG8_STOP:g} m), while with the actuator rows the {act_bad[-1]:g} m start "
+            f"has no admissible acceleration on its first "
+            f"{li['infeasible_from'] - li['infeasible_to']:.2f} m (a coast the paper's figure "
+            f"does not show){then}."
+        )
+        if act[mid]["scenario"] == ten[mid]["scenario"] == 3:
+            fig8_verdict += (
+                f" Neither limit set gives the paper's scenario 2 at {mid:g} m on our line: both "
+                f"pass the SP, by {act[mid]['stop']:.2f} and {ten[mid]['stop']:.2f} m."
+            )
+    else:
+        fig8_verdict = (
+            "Which limit set the paper's Fig. 8 used does not follow from these rows alone: "
+            "compare their scenarios and stops with the paper's."
+        )
+    fig8_cols = "our scenario | first stop past the SP | new laws | no admissible acceleration"
+    fig8_head = (
+        f"| start distance [m] | paper's scenario | with actuator: {fig8_cols} | "
+        f"tension only: {fig8_cols} |\n" + "|---" * 10 + "|"
     )
     head = (
         "| case | SP reached (error, speed at the end) | connecting path [s] | recovery [s] | "
@@ -279,11 +354,13 @@ def recovery_markdown(runs: dict, fig8: dict) -> str:
 * Connecting path: c_min = -1.1 N m takes {f(c11)} s (paper 0.058 s), c_min = -1.4 N m
   {f(c14)} s (paper 0.051 s): the stricter limit is {ratio:.0f} % longer (paper 13 %).
 * Fig. 8 (planner alone, ideal tracking, exact limits, from 0.64 m/s towards the SP along the
-  line through the SP and the failure point):
+  line through the SP and the failure point), with the actuator rows (`Settings(actuator=True)`)
+  and with the tension-only limits (`actuator=False`):
 
-| start distance [m] | paper's scenario | our scenario | first stop past the SP | new laws |
-|---|---|---|---|---|
+{fig8_head}
 {fig8_rows}
+
+{textwrap.fill(fig8_verdict, 96)}
 """
 
 
@@ -293,104 +370,244 @@ def recovery_markdown(runs: dict, fig8: dict) -> str:
 SPEED_BANDS = ((0.0, 1 / 3), (1 / 3, 2 / 3), (2 / 3, 1.0 + 1e-9))
 
 
+def _robot_torque_range(ds) -> float:
+    """``c_max - c_min`` of the study's robot [N m] (its attributes), the tolerance's scale."""
+    robot = decode_attr(ds.attrs, "robot") if "robot" in ds.attrs else {}
+    try:
+        return float(np.max(robot["c_max"]) - np.min(robot["c_min"]))
+    except (KeyError, TypeError, ValueError):
+        return float("nan")
+
+
+def _q(x, q):
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    return float(np.quantile(x, q)) if x.size else None
+
+
 def study_summary(ds) -> dict:
-    r"""The README's failure-study numbers from a study dataset (planning coordinate as names,
-    :func:`jaxcable.io.store.open_study`): per variant the shares of clean recoveries, of states
-    that reached the SP, with torque saturation, with a tension shortfall above 0.5 N, with no
-    admissible acceleration on the line, with the replan budget exhausted, and the recovery time
-    p50 / p95 (reached states); and where planning without actuator dynamics fails while
-    planning with them is clean (by broken cable and by speed band, with the reasons)."""
+    r"""The README's failure-study numbers from a study dataset (planning coordinate as names).
+
+    Per variant: the counts (and so shares with Wilson intervals, :mod:`jaxcable.report.stats`)
+    of clean recoveries, SP reached, unfinished strategies and of each violation **in the
+    strategy** (connecting path and line; the hold is never judged), the recovery time p50 /
+    p95 (reached states). Paired: the difference in clean share of ``actuator`` against each
+    other variant on the same states (Newcombe's interval). Where the previous method fails
+    (clean with actuator dynamics, not without): the phase that first violated, the torque
+    excess (median, p95; N m and % of the torque range) and the saturated time per phase."""
+    from jaxcable.report.stats import paired_difference
+
     names = [str(p) for p in ds["planning"].values]
     sim = np.asarray(ds.simulated.isel(planning=0).values, bool)
     speed = np.linalg.norm(np.asarray(ds.v_fail.values), axis=1)[sim]
     broken = np.asarray(ds.broken.values)[sim]
+    dt = 1.0 / float(decode_attr(ds.attrs, "settings").get("rate", 1000.0))
+    c_range = _robot_torque_range(ds)
 
     def get(name, var):
         return np.asarray(ds[var].sel(planning=name).values)[sim]
 
-    out = {"states": int(sim.sum()), "variants": {}}
+    n = int(sim.sum())
+    out = {"states": n, "dt": dt, "torque_range": c_range, "variants": {}, "paired": {}}
     for name in names:
         t = get(name, "recovery_time_s")
-        t = t[np.isfinite(t)]
         out["variants"][name] = {
-            "clean": float(get(name, "clean").mean()),
-            "reached": float(get(name, "reached_sp").mean()),
-            "torque_saturated": float((get(name, "torque_saturated_steps") > 0).mean()),
-            "tension_shortfall": float((get(name, "tension_shortfall_N") > 0.5).mean()),
-            "line_infeasible": float((get(name, "line_infeasible_steps") > 0).mean()),
-            "replan_exhausted": float(get(name, "replan_exhausted").mean()),
-            "p50": float(np.median(t)) if t.size else None,
-            "p95": float(np.quantile(t, 0.95)) if t.size else None,
+            "clean": int(get(name, "clean").sum()),
+            "reached": int(get(name, "reached_sp").sum()),
+            "unfinished": int(get(name, "strategy_unfinished").sum()),
+            "torque_saturated": int((get(name, "torque_saturated_steps") > 0).sum()),
+            "tension_shortfall": int((get(name, "tension_shortfall_steps") > 0).sum()),
+            "plant_violation": int((get(name, "plant_tension_violations") > 0).sum()),
+            "line_infeasible": int((get(name, "line_infeasible_steps") > 0).sum()),
+            "replan_exhausted": int(get(name, "replan_exhausted").sum()),
+            "connect_fallback": int((get(name, "connect_fallback_steps") > 0).sum()),
+            "first_connect": int((get(name, "first_violation_phase") == 1).sum()),
+            "first_line": int((get(name, "first_violation_phase") == 2).sum()),
+            "p50": _q(t, 0.5),
+            "p95": _q(t, 0.95),
         }
+    if "actuator" in names:
+        for other in names:
+            if other == "actuator":
+                continue
+            pd = paired_difference(get("actuator", "clean"), get(other, "clean"))
+            out["paired"][other] = {
+                "diff": float(pd.diff),
+                "lo": float(pd.lo),
+                "hi": float(pd.hi),
+                "only_actuator": int(pd.only_x),
+                "only_other": int(pd.only_y),
+            }
     if "actuator" in names and "no_actuator" in names:
         lost = get("actuator", "clean") & ~get("no_actuator", "clean")
-        gained = ~get("actuator", "clean") & get("no_actuator", "clean")
-        reasons = {
-            "torque saturated": get("no_actuator", "torque_saturated_steps") > 0,
-            "tension shortfall": get("no_actuator", "tension_shortfall_N") > 0.5,
-            "no admissible acceleration": get("no_actuator", "line_infeasible_steps") > 0,
-            "SP not reached": ~get("no_actuator", "reached_sp"),
-        }
+        first = get("no_actuator", "first_violation_phase")[lost]
+        excess = get("no_actuator", "torque_excess_Nm")[lost]
+        phases = {}
+        for ph, label in (("connect", "connecting path"), ("line", "line")):
+            steps = get("no_actuator", f"torque_saturated_steps_{ph}")[lost]
+            ex = get("no_actuator", f"torque_excess_Nm_{ph}")[lost]
+            hit = steps > 0
+            phases[label] = {
+                "saturated": int(hit.sum()),
+                "excess_p50": _q(ex[hit], 0.5),
+                "excess_p95": _q(ex[hit], 0.95),
+                "ms_p50": _q(steps[hit] * dt * 1e3, 0.5),
+                "ms_p95": _q(steps[hit] * dt * 1e3, 0.95),
+            }
         out["previous_fails"] = {
             "count": int(lost.sum()),
-            "share": float(lost.mean()),
-            "opposite": int(gained.sum()),
-            "reasons": {
-                k: float(v[lost].mean()) if lost.any() else 0.0 for k, v in reasons.items()
+            "opposite": int((~get("actuator", "clean") & get("no_actuator", "clean")).sum()),
+            "first_connect": int((first == 1).sum()),
+            "first_line": int((first == 2).sum()),
+            "not_reached": int((~get("no_actuator", "reached_sp")[lost]).sum()),
+            "excess_p50": _q(excess, 0.5),
+            "excess_p95": _q(excess, 0.95),
+            "phases": phases,
+            "by_cable": {
+                int(c): (int(lost[broken == c].sum()), int((broken == c).sum()))
+                for c in sorted(set(broken))
             },
-            "by_cable": {int(c): float(lost[broken == c].mean()) for c in sorted(set(broken))},
             "by_speed": [
-                (lo, hi, float(lost[(speed >= lo) & (speed < hi)].mean()))
+                (lo, hi, int(lost[band].sum()), int(band.sum()))
                 for lo, hi in SPEED_BANDS
-                if ((speed >= lo) & (speed < hi)).any()
+                for band in [(speed >= lo) & (speed < hi)]
+                if band.any()
             ],
         }
     return out
 
 
-def study_markdown(summary: dict, paper_check: dict | None = None) -> str:
+def study_markdown(
+    summary: dict,
+    paper_check: dict | None = None,
+    file: str = "sweeps/failure_study.toml",
+    line_alone: dict | None = None,
+) -> str:
     r"""The README's failure-study block (Markdown) from :func:`study_summary`;
-    ``paper_check``: the paper case run as one state of a study against ``jaxcable simulate``
-    (``{"max_rel_diff": ..., "fields": ...}``)."""
+    ``paper_check``: the paper case inside a batch against ``jaxcable simulate``
+    (:func:`jaxcable.report.figures.paper_case_as_study`); ``line_alone``: the summary of
+    ``sweeps/failure_study_towards_sp.toml`` (velocities towards the SP: the line's own share
+    of the claim)."""
+    from jaxcable.report.stats import format_share
 
-    def pct(x):
-        return "n/a" if x is None else f"{100 * x:.1f} %"
+    n = summary["states"]
+
+    def share(k):
+        return format_share(k, n)
+
+    def pct_of(k, m):
+        return "n/a" if m == 0 else f"{100 * k / m:.1f} %"
 
     def sec(x):
         return "n/a" if x is None else f"{x:.2f} s"
 
+    def num(x, nd=3):
+        return "n/a" if x is None else f"{x:.{nd}f}"
+
     rows = "\n".join(
-        f"| `{name}` | {pct(v['clean'])} | {pct(v['reached'])} | {pct(v['torque_saturated'])} | "
-        f"{pct(v['tension_shortfall'])} | {pct(v['line_infeasible'])} | "
-        f"{pct(v['replan_exhausted'])} | {sec(v['p50'])} / {sec(v['p95'])} |"
+        f"| `{name}` | {share(v['clean'])} | {share(v['reached'])} | {share(v['unfinished'])} | "
+        f"{share(v['torque_saturated'])} | {share(v['tension_shortfall'])} | "
+        f"{share(v['plant_violation'])} | {share(v['line_infeasible'])} | "
+        f"{share(v['replan_exhausted'])} | {sec(v['p50'])} / {sec(v['p95'])} |"
         for name, v in summary["variants"].items()
     )
     text = (
-        f"{summary['states']:,} failure states (`sweeps/failure_study.toml`), each recovered by "
-        "every planning variant on the same plant with actuators; shares of the states:\n\n"
-        "| planning | clean recovery | SP reached | torque saturated | tension shortfall "
-        "> 0.5 N | no admissible acceleration | replans exhausted | recovery time p50 / p95 |\n"
-        "|---|---|---|---|---|---|---|---|\n"
+        f"{n:,} failure states (`{file}`), each recovered by every planning variant on the "
+        "same plant with actuators. Shares of the states with 95 % Wilson intervals; every "
+        "violation is counted in the strategy (connecting path and line) only, beyond the one "
+        "tolerance (1 % of the limit's range; docs/recovery.md):\n\n"
+        "| planning | clean recovery | SP reached | strategy unfinished | torque saturated | "
+        "tension shortfall | plant tension out of bounds | no admissible acceleration | "
+        "replans exhausted | recovery time p50 / p95 |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n"
         f"{rows}\n"
     )
+    if summary["paired"]:
+        text += "\nPaired on the same states, clean share of `actuator` minus:\n\n"
+        text += (
+            "| against | difference [95 % interval] | clean only with `actuator` | "
+            "clean only with the other |\n|---|---|---|---|\n"
+        )
+        for other, p in summary["paired"].items():
+            text += (
+                f"| `{other}` | {100 * p['diff']:+.1f} points [{100 * p['lo']:+.1f}, "
+                f"{100 * p['hi']:+.1f}] (Newcombe) | {p['only_actuator']:,} | "
+                f"{p['only_other']:,} |\n"
+            )
     prev = summary.get("previous_fails")
     if prev:
-        reasons = ", ".join(f"{k} {pct(v)}" for k, v in prev["reasons"].items())
-        cables = ", ".join(f"cable {c}: {pct(v)}" for c, v in prev["by_cable"].items())
+        k = prev["count"]
+        rng = summary["torque_range"]
+
+        def nm(x):
+            if x is None:
+                return "n/a"
+            return f"{x:.3f} N m ({100 * x / rng:.1f} % of the torque range)"
+
+        text += (
+            f"\nWhere the previous method fails: {k:,} states recover cleanly when the line and "
+            "the connecting path are planned with actuator dynamics but not without them "
+            f"({prev['opposite']:,} the other way round). Without actuator dynamics, the first "
+            f"violation is in the connecting path in {pct_of(prev['first_connect'], k)} of them "
+            f"and on the line in {pct_of(prev['first_line'], k)}; the SP is not reached in "
+            f"{pct_of(prev['not_reached'], k)}. The largest torque excess: median "
+            f"{nm(prev['excess_p50'])}, p95 {nm(prev['excess_p95'])}.\n\n"
+            "| phase (no actuator dynamics) | states with a torque saturated | excess p50 / p95 "
+            "[N m] | saturated time p50 / p95 [ms] |\n|---|---|---|---|\n"
+        )
+        for label, ph in prev["phases"].items():
+            text += (
+                f"| {label} | {pct_of(ph['saturated'], k)} | {num(ph['excess_p50'])} / "
+                f"{num(ph['excess_p95'])} | {num(ph['ms_p50'], 0)} / {num(ph['ms_p95'], 0)} |\n"
+            )
+        cables = ", ".join(f"cable {c}: {pct_of(a, b)}" for c, (a, b) in prev["by_cable"].items())
         speeds = ", ".join(
-            f"{lo:.2f}-{min(hi, 1.0):.2f} m/s: {pct(v)}" for lo, hi, v in prev["by_speed"]
+            f"{lo:.2f}-{min(hi, 1.0):.2f} m/s: {pct_of(a, b)}" for lo, hi, a, b in prev["by_speed"]
         )
         text += (
-            f"\nWhere the previous method fails: {prev['count']:,} states ({pct(prev['share'])}) "
-            "recover cleanly when the line and the connecting path are planned with actuator "
-            f"dynamics but not without them ({prev['opposite']:,} the other way round). Among "
-            f"them, without actuator dynamics: {reasons}. By broken cable: {cables}. By speed "
-            f"at the failure: {speeds}.\n"
+            f"\nShare of such states by broken cable: {cables}; by speed at the failure: "
+            f"{speeds}.\n"
         )
+    if line_alone:
+        m = line_alone["states"]
+        text += (
+            f"\nThe straight line alone (`sweeps/failure_study_towards_sp.toml`: {m:,} failure "
+            "states of the same kind whose velocity points at the SP, so that the connecting "
+            "path ends at once):\n\n| planning | clean recovery | torque saturated on the line "
+            "| SP reached |\n|---|---|---|---|\n"
+        )
+        for name, v in line_alone["variants"].items():
+            text += (
+                f"| `{name}` | {format_share(v['clean'], m)} | "
+                f"{format_share(v['torque_saturated'], m)} | {format_share(v['reached'], m)} |\n"
+            )
+        for other, p in line_alone["paired"].items():
+            text += (
+                f"\nPaired, `actuator` minus `{other}` on the line alone: "
+                f"{100 * p['diff']:+.1f} points [{100 * p['lo']:+.1f}, {100 * p['hi']:+.1f}].\n"
+            )
     if paper_check:
         text += (
-            "\nThe paper case (`sweeps/paper_case.toml`) run as one state of a study gives the "
-            f"summary of `jaxcable simulate` ({paper_check['fields']} metrics, largest relative "
-            f"difference {paper_check['max_rel_diff']:.1e}).\n"
+            "\nThe paper case (`sweeps/paper_case.toml`) rolled out inside a batch of "
+            f"{paper_check['batch']} failure states gives the summary of `jaxcable simulate` "
+            f"(batch of one): {paper_check['fields']} metrics, largest relative difference "
+            f"{paper_check['max_rel_diff']:.1e} (|a - b| / |b|; {paper_check['exact']} metrics "
+            "equal exactly).\n"
         )
     return text
+
+
+def headline_markdown(summary: dict) -> str:
+    """The README intro's one sentence on the claim, from the same :func:`study_summary`."""
+    from jaxcable.report.stats import format_share
+
+    n, v = summary["states"], summary["variants"]
+    if "actuator" not in v or "no_actuator" not in v:
+        return ""
+    p = summary["paired"]["no_actuator"]
+    return (
+        f"at scale, {format_share(v['actuator']['clean'], n)} clean recoveries with actuator "
+        f"dynamics against {format_share(v['no_actuator']['clean'], n)} without, a paired "
+        f"difference of {100 * p['diff']:+.1f} points [{100 * p['lo']:+.1f}, "
+        f"{100 * p['hi']:+.1f}] on {n:,} failure states\n"
+    )

@@ -1,7 +1,7 @@
 r"""Figures of sweeps in the style of the paper: heat maps (Figs. 5-6) and lines (Fig. 7).
 
-The functions take an :class:`xarray.Dataset` (:func:`jaxcable.store.open_sweep` or
-:func:`jaxcable.sweep.compute`) and return a :class:`matplotlib.figure.Figure` built without
+The functions take an :class:`xarray.Dataset` (:func:`jaxcable.io.store.open_sweep` or
+:func:`jaxcable.maps.engine.compute`) and return a :class:`matplotlib.figure.Figure` built without
 pyplot (no global state; works headless). In a notebook, display the returned figure or pass
 your own ``fig``.
 """
@@ -265,46 +265,84 @@ def _phase_lines(ax, t, phase):
         ax.axvline(t[k], color="0.4", ls="--", lw=0.8)
 
 
+#: How :func:`plot_motion_laws` draws each limit set: label, line style of the motion, of the
+#: limits.
+_FIG8_STYLE = {
+    "actuator": ("with actuator dynamics", "-", "--"),
+    "tension_only": ("tension only", ":", ":"),
+}
+
+
 def plot_motion_laws(traces: dict, fig=None):
-    r"""Fig. 8: for each start distance (dict key [m]) a :class:`~jaxcable.simulate.LineTrace`:
-    distance to the SP, speed and acceleration against time, with the limits (dashed)."""
-    fig, axes = _new_figure(fig, len(traces), 3)
-    for col, (dist, tr) in enumerate(traces.items()):
-        t = np.asarray(tr.t)
-        panels = [
-            (np.asarray(tr.x), "distance to SP [m]"),
-            (np.asarray(tr.v), "speed towards SP [m/s]"),
-            (np.asarray(tr.a), "acceleration [m/s$^2$]"),
-        ]
-        for row, (y, label) in enumerate(panels):
+    r"""Fig. 8: for each start distance [m] a :class:`~jaxcable.recovery.rollout.LineTrace`:
+    distance to the SP, speed and acceleration against time, with the limits. ``traces`` is
+    ``{limit set: {distance: trace}}`` with the limit sets ``"actuator"`` (solid motion, dashed
+    limits) and ``"tension_only"`` (dotted; :func:`jaxcable.report.figures.recovery_results`),
+    or one ``{distance: trace}`` (drawn as with actuator dynamics). Where the limits with
+    actuator dynamics admit no acceleration the panels are shaded."""
+    if all(not isinstance(v, dict) for v in traces.values()):
+        traces = {"actuator": traces}
+    sets = [k for k in _FIG8_STYLE if k in traces]
+    dists = list(traces[sets[0]])
+    fig, axes = _new_figure(fig, len(dists), 3)
+    for col, dist in enumerate(dists):
+        titles = []
+        for key in sets:
+            tr = traces[key][dist]
+            name, ls, lim_ls = _FIG8_STYLE[key]
+            t = np.asarray(tr.t)
+            lo, hi, x = np.asarray(tr.lo), np.asarray(tr.hi), np.asarray(tr.x)
+            panels = [x, np.asarray(tr.v), np.asarray(tr.a)]
+            colour = "k" if key == "actuator" else "tab:green"
+            for row, y in enumerate(panels):
+                axes[row, col].plot(t, y, color=colour, ls=ls, lw=1.4, label=name)
+            ax = axes[2, col]
+            ax.plot(t, hi, color="tab:red", ls=lim_ls, lw=1, label=f"a_max, {name}")
+            ax.plot(t, lo, color="tab:blue", ls=lim_ls, lw=1, label=f"a_min, {name}")
+            finite = np.flatnonzero(np.isfinite(lo))
+            bad = np.flatnonzero(~np.isfinite(lo[: finite[-1] + 1])) if finite.size else []
+            if len(bad):
+                for row in range(3):
+                    axes[row, col].axvspan(t[bad[0]], t[bad[-1]], color="0.85", lw=0, zorder=0)
+                axes[2, col].text(
+                    0.5 * (t[bad[0]] + t[bad[-1]]),
+                    0.02,
+                    "no admissible\nacceleration\n(" + name + ")",
+                    transform=axes[2, col].get_xaxis_transform(),
+                    ha="center",
+                    va="bottom",
+                    fontsize=7,
+                )
+            beyond = -float(np.min(x))
+            extra = f", stop {beyond:.2f} m past SP" if int(tr.scenario) == 3 else ""
+            short = "actuator" if key == "actuator" else "tension only"
+            titles.append(f"{short}: scenario {int(tr.scenario)}{extra}")
+        for row, label in enumerate(
+            ("distance to SP [m]", "speed towards SP [m/s]", "acceleration [m/s$^2$]")
+        ):
             ax = axes[row, col]
-            ax.plot(t, y, color="k", lw=1.4)
-            if row == 2:
-                ax.plot(t, np.asarray(tr.hi), color="tab:red", ls="--", lw=1, label="a_max")
-                ax.plot(t, np.asarray(tr.lo), color="tab:blue", ls="--", lw=1, label="a_min")
-                ax.legend(fontsize=8)
             ax.axhline(0, color="0.6", lw=0.6)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
-            if row == 2:
-                ax.set_xlabel("time [s]")
-        beyond = -float(np.min(np.asarray(tr.x)))
-        extra = f", first stop {beyond:.2f} m past the SP" if int(tr.scenario) == 3 else ""
+        axes[2, col].set_xlabel("time [s]")
         axes[0, col].set_title(
-            f"({'abc'[col % 3]}) start {dist:g} m from the SP: scenario {int(tr.scenario)}{extra}",
-            fontsize=9,
+            f"({'abc'[col % 3]}) start {dist:g} m from the SP\n" + "\n".join(titles), fontsize=8
         )
+    axes[0, 0].legend(fontsize=7)
+    axes[2, 0].legend(fontsize=6, loc="upper right")
     fig.suptitle(
-        "Fig. 8: straight-line motion laws from 0.64 m/s (ideal tracking, exact limits)",
-        fontsize=10,
+        "Fig. 8: straight-line motion laws from 0.64 m/s (ideal tracking, exact limits; solid "
+        "and dashed: with actuator dynamics, dotted: tension only)",
+        fontsize=9,
     )
     return fig
 
 
 def plot_xy(ds, boundary=None, fig=None):
     r"""Fig. 9: the xy trajectory of a rollout dataset
-    (:func:`jaxcable.store.trajectory_dataset`) coloured by phase, with the static stability
-    boundary (``boundary = (xs, ys, mask)`` of :func:`jaxcable.workspace.slice_mask`)."""
+    (:func:`jaxcable.recovery.dataset.trajectory_dataset`) coloured by phase, with the static
+    stability boundary (``boundary = (xs, ys, mask)`` of
+    :func:`jaxcable.limits.workspace.slice_mask`)."""
     fig, axes = _new_figure(fig, 1)
     ax = axes[0, 0]
     r, phase = ds["r"].values, ds["phase"].values
@@ -432,9 +470,23 @@ _RATES = (
     ("clean recovery", lambda d: d.clean),
     ("SP reached", lambda d: d.reached_sp),
     ("torque saturated", lambda d: d.torque_saturated_steps > 0),
-    ("tension shortfall > 0.5 N", lambda d: d.tension_shortfall_N > 0.5),
+    ("tension shortfall", lambda d: d.tension_shortfall_steps > 0),
+    ("plant tension out of bounds", lambda d: d.plant_tension_violations > 0),
     ("no admissible acceleration", lambda d: d.line_infeasible_steps > 0),
     ("replans exhausted", lambda d: d.replan_exhausted),
+    ("strategy unfinished", lambda d: d.strategy_unfinished),
+)
+#: The per-phase breakdown of the verdict: (label, test, colour); together they cover every
+#: simulated state once.
+_BREAKDOWN = (
+    ("clean", lambda d: d.clean, "tab:green"),
+    ("violated first in the connecting path", lambda d: d.first_violation_phase == 1, "tab:red"),
+    ("violated first on the line", lambda d: d.first_violation_phase == 2, "tab:orange"),
+    (
+        "no violation, SP not reached or timeout",
+        lambda d: (d.first_violation_phase == 0) & (d.clean != 1),
+        "tab:gray",
+    ),
 )
 
 
@@ -446,6 +498,13 @@ def _variant_names(ds) -> list[str]:
     return [str(v) for v in values]
 
 
+def _share(d, test) -> float:
+    """The share [%] of the simulated states of one variant ``d`` that pass ``test``."""
+    sim = np.asarray(d.simulated, float) == 1
+    value = np.asarray(test(d), float)[sim]
+    return 100 * float(value.mean()) if value.size else float("nan")
+
+
 def _study(ds, sel):
     ds = select(ds, sel, keep=("planning", "state", "axis"))
     return ds.where(ds.simulated)
@@ -453,18 +512,19 @@ def _study(ds, sel):
 
 def plot_study_summary(ds, *, sel: dict | None = None, fig=None):
     r"""A study at a glance: per planning variant, the share of states with each outcome
-    (clean recovery, reached, torque saturated, tension shortfall, infeasible line, replans
-    exhausted), and the distribution of the recovery time (clean and reached states)."""
+    (clean recovery, reached, each violation in the strategy), the per-phase breakdown of the
+    verdict (clean, first violated in the connecting path, on the line, neither), and the
+    distribution of the recovery time (states whose strategy reached the SP)."""
     ds = _study(ds, sel)
     names = _variant_names(ds)
-    fig, axes = _new_figure(fig, 2)
+    fig, axes = _new_figure(fig, 3)
     ax = axes[0, 0]
     width = 0.8 / len(names)
     x = np.arange(len(_RATES))
     n_sim = int(np.asarray(ds.simulated.isel(planning=0).fillna(0).sum()))
     for i, name in enumerate(names):
         d = ds.isel(planning=i)
-        rates = [100 * float(np.nanmean(np.asarray(test(d), float))) for _, test in _RATES]
+        rates = [_share(d, test) for _, test in _RATES]
         bars = ax.bar(x + (i - (len(names) - 1) / 2) * width, rates, width, label=name)
         ax.bar_label(bars, fmt="%.0f", fontsize=7)
     ax.set_xticks(x, [label for label, _ in _RATES], rotation=25, ha="right", fontsize=8)
@@ -490,8 +550,32 @@ def plot_study_summary(ds, *, sel: dict | None = None, fig=None):
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     ax.set_title("recovery time (states whose strategy reached the SP)", fontsize=9)
+    plot_phase_breakdown(ds, names, ax=axes[0, 2])
     fig.suptitle(f"{ds.attrs.get('study_name', 'study')}: failure study", fontsize=10)
     return fig
+
+
+def plot_phase_breakdown(ds, names=None, *, ax=None):
+    r"""Per planning variant, a stacked bar of the verdict by phase: clean recoveries, states
+    whose strategy first violated a limit in the connecting path, on the line, and states with
+    no violation that did not recover (SP not reached, unfinished, connecting-path timeout)."""
+    if ax is None:
+        _, axes = _new_figure(None, 1)
+        ax = axes[0, 0]
+    names = names or _variant_names(ds)
+    x = np.arange(len(names))
+    bottom = np.zeros(len(names))
+    for label, test, colour in _BREAKDOWN:
+        shares = np.array([_share(ds.isel(planning=i), test) for i in range(len(names))])
+        bars = ax.bar(x, shares, 0.6, bottom=bottom, label=label, color=colour)
+        ax.bar_label(bars, fmt="%.0f", label_type="center", fontsize=7)
+        bottom += shares
+    ax.set_xticks(x, names, fontsize=8)
+    ax.set_ylabel("share of the failure states [%]")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title("the verdict by phase (the hold is not judged)", fontsize=9)
+    return ax.figure
 
 
 def plot_study_maps(ds, var: str = "clean", *, sel: dict | None = None, bins=(12, 8), fig=None):

@@ -21,54 +21,26 @@ import numpy as np
 from jaxcable._version import __version__
 from jaxcable.chunks import Plan, ResultLayout, Variable, plan_chunks
 from jaxcable.model.robot import robot_dict
+from jaxcable.recovery.metrics import SUMMARY_FIELDS, store_variables
 from jaxcable.recovery.rollout import simulate_batch
-from jaxcable.recovery.types import PLANNING, Summary
 from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, PARAM_UNITS, StudySpec
 
 __all__ = ["FORMAT", "METRICS", "study_layout", "iter_study_chunks", "compute"]
 
-FORMAT = "jaxcable-study/1"
+FORMAT = "jaxcable-study/2"  # 2: the metrics table of 0.3 (per phase), labels by name
 
-#: Units of the summary metrics (the variables of a study store).
-_UNITS = {
-    "final_position_error_m": "m",
-    "final_speed_m_s": "m/s",
-    "recovery_time_s": "s",
-    "strategy_time_s": "s",
-    "connecting_path_s": "s",
-    "hold_position_error_m": "m",
-    "hold_speed_m_s": "m/s",
-    "min_live_tension_N": "N",
-    "max_live_tension_N": "N",
-    "max_torque_demand_Nm": "N m",
-    "torque_excess_Nm": "N m",
-    "tension_shortfall_N": "N",
-    "retightening_peak_N": "N",
-    "tracking_cost": "m2 s",
-    "torque_excess_cost": "N2 m2 s",
-    "shortfall_cost": "N2 s",
-    "slack_cost": "N2 s",
+#: Every :class:`~jaxcable.recovery.types.Summary` field (the metrics table,
+#: :data:`jaxcable.recovery.metrics.METRICS`), and ``simulated``.
+METRICS = (*SUMMARY_FIELDS, "simulated")
+_VARIABLES = {
+    **store_variables(),
+    "simulated": (np.dtype(bool), False, {"long_name": "rolled out (in the nominal workspace)"}),
 }
-_BOOLS = ("reached_sp", "clean", "limits_violated", "connect_timeout", "replan_exhausted")
-#: Every :class:`~jaxcable.recovery.types.Summary` field, and ``simulated``.
-METRICS = (*Summary._fields, "simulated")
 
 
 def _variable(name: str) -> Variable:
-    if name in _BOOLS or name == "simulated":
-        return Variable(np.dtype(bool), False, {"long_name": name.replace("_", " ")})
-    if name.endswith("_steps") or name in ("retightenings", "scenario", "replans"):
-        # -1 where not simulated (no missing_value attribute: readers would mask it to floats).
-        attrs = {"long_name": name.replace("_", " ") + " (-1: not simulated)", "units": "1"}
-        if name == "scenario":
-            attrs["flag_values"] = [1, 2, 3, 4]
-            attrs["flag_meanings"] = "feasible brake_to_p overshoot_and_return stopped_short"
-        return Variable(np.dtype(np.int32), -1, attrs)
-    return Variable(
-        np.dtype(np.float64),
-        np.nan,
-        {"long_name": name.replace("_", " "), "units": _UNITS.get(name, "1")},
-    )
+    dtype, fill, attrs = _VARIABLES[name]
+    return Variable(dtype, fill, dict(attrs))
 
 
 def study_layout(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES) -> ResultLayout:
@@ -78,14 +50,11 @@ def study_layout(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES) -> R
     plan = plan_chunks(spec.shape, len(spec.params) + 1, chunk_states)
     st = spec.states
     coords = {p.name: ((p.name,), p.values, {"units": PARAM_UNITS[p.name]}) for p in spec.params}
+    # The variants by name (plain ``xr.open_zarr`` selects them: ``sel(planning="actuator")``).
     coords["planning"] = (
         ("planning",),
-        np.array([list(PLANNING).index(p) for p in spec.planning], np.int32),
-        {
-            "long_name": "planning variant",
-            "flag_values": list(range(len(PLANNING))),
-            "flag_meanings": " ".join(PLANNING),
-        },
+        np.array(spec.planning, dtype=str),
+        {"long_name": "planning variant"},
     )
     coords["state"] = (("state",), np.arange(st.n), {"long_name": "failure state index"})
     coords["axis"] = (("axis",), np.arange(3), {"long_name": "axis", "flag_meanings": "x y z"})
@@ -132,7 +101,12 @@ def study_layout(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES) -> R
         "study_source": spec.source,
         "jaxcable_version": __version__,
         "robot": robot_dict(spec.robot),
-        "settings": {**static, **floats},
+        "settings": {**static, **floats, "limit_tol": float(spec.settings.limit_tol)},
+        "limit_tol": float(spec.settings.limit_tol),
+        "tolerance_policy": (
+            "a limit is violated when exceeded by more than limit_tol times its range "
+            "(torques c_max - c_min, tensions and force shortfalls tau_max - tau_min)"
+        ),
         "safe_poses": {str(b + 1): np.asarray(p).tolist() for b, p in sorted(spec.sp.items())},
         "planning_variants": list(spec.planning),
         "units": "SI: m, m/s, s, N, N m",

@@ -13,7 +13,10 @@ r"""Failure states for a study: where, how fast, which cable and when the failur
   inside); with ``grid`` they are kept and flagged (``in_workspace`` False), and the study
   does not simulate them.
 * velocities by a speed range (or levels) and a direction rule (``"sphere"``: uniform over all
-  directions; ``"horizontal"``: uniform in the xy-plane; or fixed unit vectors);
+  directions; ``"horizontal"``: uniform in the xy-plane; ``"towards_sp"``: from the failure
+  position towards the safe pose of the state's broken cable, so that the connecting path is
+  trivial and a study isolates the straight line (a state exactly at its SP does not move);
+  or fixed unit vectors);
 * the broken cable(s) (0-based here; files say 1-based) and the failure time.
 """
 
@@ -35,12 +38,13 @@ __all__ = [
     "StateSampling",
     "quasi_random",
     "in_nominal_workspace",
+    "towards",
     "SAMPLINGS",
     "DIRECTIONS",
 ]
 
 SAMPLINGS = ("quasi", "random", "grid")
-DIRECTIONS = ("sphere", "horizontal")
+DIRECTIONS = ("sphere", "horizontal", "towards_sp")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,6 +169,24 @@ def quasi_random(n: int, dims: int, seed: int, start: int = 0) -> np.ndarray:
     return np.mod(shift[None, :] + k * alpha[None, :], 1.0)
 
 
+def towards(r, sp, tol: float = 1e-12) -> np.ndarray:
+    r"""Unit vectors ``(n, 3)`` from the positions ``r`` towards the safe poses ``sp`` (both
+    ``(n, 3)``): ``(sp - r) / |sp - r|``, and zero where ``|sp - r| <= tol`` [m] (a failure at
+    the SP: no direction, so no velocity)."""
+    d = np.asarray(sp, float) - np.asarray(r, float)
+    norm = np.linalg.norm(d, axis=-1, keepdims=True)
+    return np.where(norm > tol, d / np.where(norm > tol, norm, 1.0), 0.0)
+
+
+def _sp_per_state(sp_of: dict, broken) -> np.ndarray:
+    """The safe pose of each state's broken cable, ``(n, 3)``."""
+    broken = np.asarray(broken)
+    sp = np.zeros((broken.shape[0], 3))
+    for b in np.unique(broken):
+        sp[broken == b] = np.asarray(sp_of[int(b)], float)
+    return sp
+
+
 def in_nominal_workspace(robot: CableRobot, r, v) -> np.ndarray:
     r"""Whether the intact robot can be at ``r`` moving at ``v`` on its nominal straight line
     (zero acceleration) with tensions within ``[tau_min, tau_max]`` and torques (eq. 7, which
@@ -187,7 +209,9 @@ class StateSampling:
     Attributes:
         x, y, z: position ranges or levels [m].
         speed: speed range or levels [m/s].
-        direction: ``"sphere"``, ``"horizontal"`` or fixed vectors ``(k, 3)`` (normalised).
+        direction: ``"sphere"``, ``"horizontal"``, ``"towards_sp"`` (along ``sp - r_fail``,
+            the safe pose of the state's broken cable; zero velocity where ``r_fail`` is the
+            SP) or fixed vectors ``(k, 3)`` (normalised).
         time: failure time range or levels [s].
         broken: the broken cables (0-based); states cycle through them (quasi, random) or take
             each (grid).
@@ -245,7 +269,12 @@ class StateSampling:
         if np.min(times) < 0:
             raise InputError("time: expected non-negative failure times [s]", field="time")
 
-    def _directions(self, u1, u2) -> np.ndarray:
+    def _directions(self, u1, u2, r, sp) -> np.ndarray:
+        """Unit directions ``(n, 3)`` from the uniforms ``u1``, ``u2`` (sphere, horizontal,
+        fixed vectors) or from the positions ``r`` and safe poses ``sp`` (towards_sp: zero
+        where ``r`` is the SP)."""
+        if isinstance(self.direction, str) and self.direction == "towards_sp":
+            return towards(r, sp)
         if isinstance(self.direction, str):
             phi = 2.0 * np.pi * u2
             if self.direction == "sphere":
@@ -257,22 +286,28 @@ class StateSampling:
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
         return d[np.minimum((u1 * len(d)).astype(int), len(d) - 1)]
 
-    def _from_uniform(self, u: np.ndarray) -> dict[str, np.ndarray]:
+    def _from_uniform(self, u: np.ndarray, sp_of: dict) -> dict[str, np.ndarray]:
         r = np.stack([self.x.sample(u[:, 0]), self.y.sample(u[:, 1]), self.z.sample(u[:, 2])], -1)
-        v = self.speed.sample(u[:, 3])[:, None] * self._directions(u[:, 4], u[:, 5])
         broken = np.asarray(self.broken)[
             np.minimum((u[:, 7] * len(self.broken)).astype(int), len(self.broken) - 1)
         ]
+        sp = _sp_per_state(sp_of, broken)
+        v = self.speed.sample(u[:, 3])[:, None] * self._directions(u[:, 4], u[:, 5], r, sp)
         return {"r_fail": r, "v_fail": v, "t_fail": self.time.sample(u[:, 6]), "broken": broken}
 
-    def _grid(self) -> dict[str, np.ndarray]:
-        if isinstance(self.direction, str):
+    def _grid(self, sp_of: dict) -> dict[str, np.ndarray]:
+        to_sp = isinstance(self.direction, str) and self.direction == "towards_sp"
+        if isinstance(self.direction, str) and not to_sp:
             raise InputError(
-                "direction: a grid needs fixed direction vectors (or speed levels of 0 only)",
+                'direction: a grid needs fixed direction vectors or "towards_sp", got '
+                f"{self.direction!r}",
                 field="direction",
             )
-        dirs = np.asarray(self.direction, float)
-        dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+        if to_sp:
+            dirs = np.zeros((1, 3))  # one level; the directions follow from r and the SP
+        else:
+            dirs = np.asarray(self.direction, float)
+            dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
         axes = [
             np.asarray(self.broken),
             self.z.levels(),
@@ -284,12 +319,10 @@ class StateSampling:
         ]
         mesh = np.meshgrid(*axes, indexing="ij")
         b, z, y, x, s, di, t = (m.ravel() for m in mesh)
-        return {
-            "r_fail": np.stack([x, y, z], -1),
-            "v_fail": s[:, None] * dirs[di.astype(int)],
-            "t_fail": t,
-            "broken": b.astype(int),
-        }
+        r = np.stack([x, y, z], -1)
+        b = b.astype(int)
+        d = towards(r, _sp_per_state(sp_of, b)) if to_sp else dirs[di.astype(int)]
+        return {"r_fail": r, "v_fail": s[:, None] * d, "t_fail": t, "broken": b}
 
     def generate(self, robot: CableRobot, sp_of: dict[int, np.ndarray]) -> FailureStates:
         r"""The states for ``robot``; ``sp_of`` maps each broken cable (0-based) to its safe
@@ -301,15 +334,15 @@ class StateSampling:
                 field="sp",
             )
         if self.sampling == "grid":
-            vals = self._grid()
+            vals = self._grid(sp_of)
             if self.region == "workspace":
                 ok = in_nominal_workspace(robot, vals["r_fail"], vals["v_fail"])
             else:
                 ok = np.ones(len(vals["t_fail"]), bool)
         else:
-            vals, ok = self._sampled(robot)
+            vals, ok = self._sampled(robot, sp_of)
         broken = np.asarray(vals["broken"], np.int64)
-        sp = np.stack([np.asarray(sp_of[int(b)], float) for b in broken])
+        sp = _sp_per_state(sp_of, broken)
         return FailureStates(
             r_fail=vals["r_fail"],
             v_fail=vals["v_fail"],
@@ -319,7 +352,7 @@ class StateSampling:
             in_workspace=ok,
         )
 
-    def _sampled(self, robot):
+    def _sampled(self, robot, sp_of):
         n = self.count
         dims = 8
 
@@ -330,13 +363,13 @@ class StateSampling:
             return rng.random((size, dims))
 
         if self.region == "box":
-            vals = self._from_uniform(draw(0, n))
+            vals = self._from_uniform(draw(0, n), sp_of)
             return vals, np.ones(n, bool)
         # Rejection in sequence order: the first n candidates inside the nominal workspace.
         kept: list[dict] = []
         have, start, size = 0, 0, max(2 * n, 256)
         for _ in range(40):
-            vals = self._from_uniform(draw(start, size))
+            vals = self._from_uniform(draw(start, size), sp_of)
             ok = in_nominal_workspace(robot, vals["r_fail"], vals["v_fail"])
             kept.append({k: v[ok] for k, v in vals.items()})
             have += int(ok.sum())
