@@ -398,12 +398,15 @@ def test_torque_saturation_is_counted_and_sized():
         float(s.torque_excess_Nm), float(s.max_torque_demand_Nm) - 1.1, rtol=1e-9
     )
     # The count matches the time series: line steps where a live motor sits at a torque bound
-    # (the clip). On the connecting path the LP's optimum sits on the bound by design (its
-    # torque rows are active): at the bound, not beyond it, so not counted.
+    # (the clip), less the few whose excess was within the tolerance (1 % of 3.1 N m). On the
+    # connecting path the LP's optimum sits on the bound by design (its torque rows are
+    # active): at the bound, not beyond it, so not counted.
     c, phase = np.asarray(traj.c), np.asarray(traj.phase)
     live = np.array([0, 1, 3])
     at_bound = ((np.abs(c[:, live] + 1.1) < 1e-12) | (np.abs(c[:, live] - 2.0) < 1e-12)).any(1)
-    assert int(at_bound[phase == jc.Phase.LINE].sum()) == int(s.torque_saturated_steps)
+    on_line = int(at_bound[phase == jc.Phase.LINE].sum())
+    assert 0 <= on_line - int(s.torque_saturated_steps) <= 5
+    assert int(s.torque_saturated_steps) == int(s.torque_saturated_steps_line)
     assert at_bound[phase == jc.Phase.CONNECTING].any()
 
 

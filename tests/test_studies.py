@@ -131,8 +131,8 @@ def test_batch_results_equal_single_simulate_runs(small, planning):
 
 def test_variants_differ_where_the_paper_says(small):
     _, ds = small
-    act = ds.sel(planning=0)
-    prev = ds.sel(planning=1)
+    act = ds.sel(planning="actuator")
+    prev = ds.sel(planning="no_actuator")
     # Planning without actuator dynamics asks the motors for more than they give, more often.
     sat_act = float((act.torque_saturated_steps > 0).mean())
     sat_prev = float((prev.torque_saturated_steps > 0).mean())
@@ -144,7 +144,10 @@ def test_paper_case_as_a_study_state_equals_simulate():
     from jaxcable.report.figures import paper_case_as_study
 
     check = paper_case_as_study(SWEEPS)
-    assert check["fields"] >= 25 and check["max_rel_diff"] < RTOL
+    # In a batch of 8 as alone (batch = single): relative 1e-9 where the value is not
+    # rounding-level, 1e-12 absolute where it is (a shortfall of 1e-14 N).
+    assert check["fields"] >= 70 and check["batch"] == 8
+    assert check["max_rel_diff"] < 1e-9 and check["max_abs_diff_small"] < 1e-12
 
 
 def test_study_store_labels_netcdf_and_refusal(small, tmp_path):
@@ -181,7 +184,14 @@ def test_study_plots(small):
 
     _, ds = small
     ds = decode_planning(ds)
-    assert len(plot_dataset(ds).axes) == 2  # the outcome summary
+    summary = plot_dataset(ds)
+    assert len(summary.axes) == 3  # outcomes, recovery times, the verdict by phase
+    # The per-phase breakdown covers every simulated state once: each variant's stack is 100 %.
+    stacks = {}
+    for bar in summary.axes[2].patches:
+        x = round(bar.get_x() + bar.get_width() / 2, 6)
+        stacks[x] = stacks.get(x, 0.0) + bar.get_height()
+    assert len(stacks) == 3 and all(abs(v - 100.0) < 1e-9 for v in stacks.values()), stacks
     fig = plot_dataset(ds, "clean")
     assert len(fig.axes) == 3 * 4 + 1  # variants x cables, and the colour bar
     assert len(plot_dataset(ds, "recovery_time").axes) == 13

@@ -573,7 +573,7 @@ def study_markdown(
         text += (
             f"\nThe straight line alone (`sweeps/failure_study_towards_sp.toml`: {m:,} failure "
             "states of the same kind whose velocity points at the SP, so that the connecting "
-            "path ends at once):\n\n| planning | clean recovery | torque saturated on the line "
+            "path ends at once):\n\n| planning | clean recovery | torque saturated (strategy) "
             "| SP reached |\n|---|---|---|---|\n"
         )
         for name, v in line_alone["variants"].items():
@@ -590,9 +590,11 @@ def study_markdown(
         text += (
             "\nThe paper case (`sweeps/paper_case.toml`) rolled out inside a batch of "
             f"{paper_check['batch']} failure states gives the summary of `jaxcable simulate` "
-            f"(batch of one): {paper_check['fields']} metrics, largest relative difference "
-            f"{paper_check['max_rel_diff']:.1e} (|a - b| / |b|; {paper_check['exact']} metrics "
-            "equal exactly).\n"
+            f"(batch of one): {paper_check['fields']} metrics, {paper_check['exact']} of them "
+            f"equal, the largest relative difference |a - b| / |b| "
+            f"{paper_check['max_rel_diff']:.1e} (the {paper_check['small']} rounding-level "
+            f"values below 1e-6 differ by at most {paper_check['max_abs_diff_small']:.1e} "
+            "absolute).\n"
         )
     return text
 

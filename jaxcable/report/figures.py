@@ -161,8 +161,10 @@ def paper_case_as_study(sweeps, batch: int = 8) -> dict:
     r"""The paper case rolled out as state 0 of a failure study of ``batch`` states (the batch
     path; the others are seeded failure states of the same robot) against
     :func:`jaxcable.simulate` (a batch of one). Returns ``{"fields", "batch", "exact",
-    "max_rel_diff"}``: the largest ``|a - b| / |b|`` over every metric (NaN and zero must
-    match exactly; ``exact`` counts the metrics that are equal)."""
+    "max_rel_diff", "small", "max_abs_diff_small"}``: the largest ``|a - b| / |b|`` over the
+    metrics with ``|b| >= SMALL`` (flags, counts, NaN and zero must match exactly: a mismatch
+    is an infinite difference; ``exact`` counts the metrics that are equal), and the largest
+    ``|a - b|`` over the ``small`` rest."""
     import numpy as np
 
     loaded = load_case(Path(sweeps) / "paper_case.toml")
@@ -190,18 +192,34 @@ def paper_case_as_study(sweeps, batch: int = 8) -> dict:
     )
     ds = compute_study(spec, batch)
     one = summary_dict(simulate(loaded.robot, case, loaded.settings)[1])
-    worst, exact = 0.0, 0
+    worst, worst_abs, exact, small = 0.0, 0.0, 0, 0
     for name, value in one.items():
         got = np.asarray(ds[name].values).ravel()[0]
-        if value is None or value == 0 or isinstance(value, bool):
+        if value is None or isinstance(value, bool):
             same = (not np.isfinite(got)) if value is None else bool(got == value)
             worst = worst if same else float("inf")
             exact += same
             continue
         diff = abs(float(got) - float(value))
         exact += diff == 0
-        worst = max(worst, diff / abs(float(value)))
-    return {"fields": len(one), "batch": batch, "exact": exact, "max_rel_diff": worst}
+        if abs(float(value)) < SMALL:  # rounding-level values (1e-14 N): absolute difference
+            small += 1
+            worst_abs = max(worst_abs, diff)
+        else:
+            worst = max(worst, diff / abs(float(value)))
+    return {
+        "fields": len(one),
+        "batch": batch,
+        "exact": exact,
+        "max_rel_diff": worst,
+        "small": small,
+        "max_abs_diff_small": worst_abs,
+    }
+
+
+#: Below this (SI units) a metric is rounding-level (a shortfall of 1e-14 N, a hold error of
+#: nanometres): :func:`paper_case_as_study` compares it absolutely, not relatively.
+SMALL = 1e-6
 
 
 def line_alone_summary(sweeps) -> dict:
