@@ -34,8 +34,6 @@ Import never changes JAX's global configuration: enable float64 yourself
 import importlib
 import sys
 
-from jaxcable._version import __version__ as __version__
-
 
 def _cli_startup() -> None:
     """Started as the command line (``jaxcable ...`` or ``python -m jaxcable.cli``): Ctrl-C or
@@ -58,6 +56,10 @@ def _cli_startup() -> None:
 # behaviour); the console script's is the ``jaxcable`` executable.
 if sys.argv[:1] == ["-m"] or sys.argv[0].rsplit("/", 1)[-1] in ("jaxcable", "jaxcable.exe"):
     _cli_startup()
+
+# After the start-up handler: importing the version reads package metadata (slow enough for a
+# Ctrl-C to land in it).
+from jaxcable._version import __version__ as __version__  # noqa: E402
 
 # The public names and where they live. Loaded on first use (PEP 562): ``import jaxcable``
 # does not import JAX, so that the command line can install its signal handlers and configure

@@ -95,6 +95,58 @@ def _add_set(parser: argparse.ArgumentParser, kind: str, example: str) -> None:
     )
 
 
+def _add_cluster(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group(
+        "where the chunks run (default: this process; docs/cluster.md)"
+    ).add_mutually_exclusive_group()
+    g.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="a local Dask cluster of N worker processes (needs the [cluster] extra)",
+    )
+    g.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (needs the [cluster] extra)",
+    )
+    g.add_argument(
+        "--shard",
+        default=None,
+        metavar="K/N",
+        help="only the chunks k with k %% N == K (0 <= K < N): one task of a job array",
+    )
+
+
+def _where(args, parser):
+    r"""``(dask, shard)`` from --workers / --scheduler / --shard, checked before any work."""
+    from jaxcable.errors import InputError
+    from jaxcable.runs.engine import DaskTarget, parse_shard
+
+    dask = shard = None
+    try:
+        if args.workers is not None or args.scheduler is not None:
+            dask = DaskTarget(address=args.scheduler, workers=args.workers)
+        if args.shard is not None:
+            shard = parse_shard(args.shard)
+    except InputError as err:
+        flag = {"workers": "--workers", "shard": "--shard"}.get(err.field, "--scheduler")
+        parser.error(f"{flag}: {str(err).split(': ', 1)[-1]}")
+    if dask is not None:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            parser.error(
+                "--workers/--scheduler: Dask is not installed; "
+                "install it with: pip install 'jaxcable[cluster]'"
+            )
+    if shard is not None and args.overwrite:
+        parser.error("--shard: --overwrite would erase the other shards' work; drop it")
+    return dask, shard
+
+
 def _add_progress(parser: argparse.ArgumentParser) -> None:
     group = parser.add_mutually_exclusive_group()
     group.add_argument(
@@ -183,6 +235,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="N",
         help="limit pairs per chunk (bounds memory; default from the file or 1048576)",
     )
+    _add_cluster(sw)
     _add_progress(sw)
 
     st = sub.add_parser(
@@ -220,6 +273,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="K",
         help="keep every K-th control step of those time series (default 10)",
     )
+    _add_cluster(st)
     _add_progress(st)
 
     for name, helptext, desc, example in (
@@ -524,12 +578,14 @@ def _positive(parser, flag: str, value) -> None:
 def _sweep(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     import jax
 
-    from jaxcable.io.store import check_output, run_sweep
+    from jaxcable.io.store import check_output
     from jaxcable.io.sweep_file import load_sweep
     from jaxcable.maps.dataset import FORMAT as SWEEP_FORMAT
     from jaxcable.maps.engine import plan
+    from jaxcable.runs import run_sweep
 
     _positive(parser, "--chunk-items", args.chunk_items)
+    dask, shard = _where(args, parser)
     with _reading(args.config):
         loaded = load_sweep(args.config, args.overrides)  # errors before any work
     spec, chunk_items = loaded.spec, args.chunk_items or loaded.chunk_items
@@ -549,6 +605,8 @@ def _sweep(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         chunk_items=chunk_items,
         overwrite=args.overwrite,
         progress=_progress(args),
+        dask=dask,
+        shard=shard,
     )
     _report(args.out, rep, "limit pairs", "pairs/s")
     return 0
@@ -569,13 +627,15 @@ def _report(out, rep, items: str, rate: str) -> None:
 def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     import jax
 
-    from jaxcable.io.store import check_output, run_study
+    from jaxcable.io.store import check_output
     from jaxcable.io.study_file import load_study
+    from jaxcable.runs import keep_trajectories, run_study
     from jaxcable.studies.engine import FORMAT as STUDY_FORMAT
     from jaxcable.studies.engine import study_layout
 
     _positive(parser, "--chunk-states", args.chunk_states)
     _positive(parser, "--decimate", args.decimate)
+    dask, shard = _where(args, parser)
     with _reading(args.config):
         loaded = load_study(args.config, args.overrides)
     spec = loaded.spec
@@ -594,13 +654,17 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     )
     _RESUME["hint"] = f"finished chunks are kept in {args.out}; run the same command to resume"
     rep = run_study(
-        spec, args.out, chunk_states=chunk, overwrite=args.overwrite, progress=_progress(args)
+        spec,
+        args.out,
+        chunk_states=chunk,
+        overwrite=args.overwrite,
+        progress=_progress(args),
+        dask=dask,
+        shard=shard,
     )
     _report(args.out, rep, "rollouts", "rollouts/s")
-    if keep:
-        from jaxcable.io.store import write_trajectories
-
-        write_trajectories(spec, args.out, keep, args.decimate)
+    if keep and shard is None:
+        keep_trajectories(spec, args.out, keep, args.decimate)
         print(
             f"{args.out}: time series of states {keep} (every {args.decimate}th step) in its "
             "group 'trajectories'",

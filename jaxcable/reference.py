@@ -7,7 +7,9 @@ reused model. Requires the test extras (``pip install -e .[test]``).
 
 Variables ``x = (tau_live (k), a)``; the LP of eqs. 20-22:
 ``S tau - m a d = -m g``, ``tau_min <= tau <= tau_max``, and with actuator dynamics
-``c_min <= c_l(tau_l, a) <= c_max`` for each live cable.
+``c_min <= c_l(tau_l, a) <= c_max`` for each live cable, with the bounds at the motors'
+speeds ``omega = l'/rho`` when the robot has motor speed or power limits
+(:func:`torque_bounds_np`, written out case by case here, independently of the engine).
 """
 
 from __future__ import annotations
@@ -16,7 +18,32 @@ import numpy as np
 
 from jaxcable.model.robot import CableRobot
 
-__all__ = ["lp_data", "limits_linprog", "HighsLimits"]
+__all__ = ["lp_data", "limits_linprog", "HighsLimits", "torque_bounds_np"]
+
+
+def torque_bounds_np(c_min, c_max, omega_0, p_max, omega) -> tuple[np.ndarray, np.ndarray]:
+    r"""The torque bounds of motors turning at ``omega`` [rad/s] (docs/conventions.md, "Motor
+    speed and power limits"), in NumPy, one motor at a time: motoring (torque in the
+    direction of motion) falls linearly to zero at ``|omega| = omega_0``, braking is unchanged;
+    ``|c omega| <= p_max``."""
+    shape = np.broadcast_shapes(*(np.shape(x) for x in (c_min, c_max, omega_0, p_max, omega)))
+    c_min, c_max, omega_0, p_max, omega = (
+        np.broadcast_to(np.asarray(x, float), shape).ravel()
+        for x in (c_min, c_max, omega_0, p_max, omega)
+    )
+    lo, hi = c_min.copy(), c_max.copy()
+    for i in range(lo.size):
+        w = omega[i]
+        factor = 1.0 if np.isinf(omega_0[i]) else max(0.0, 1.0 - abs(w) / omega_0[i])
+        if w > 0 and hi[i] > 0:  # paying out: positive torque is motoring
+            hi[i] = hi[i] * factor
+        elif w < 0 and lo[i] < 0:  # reeling in: negative torque is motoring
+            lo[i] = lo[i] * factor
+        if w != 0 and np.isfinite(p_max[i]):
+            cap = p_max[i] / abs(w)
+            hi[i] = min(hi[i], cap)
+            lo[i] = max(lo[i], -cap)
+    return lo.reshape(shape), hi.reshape(shape)
 
 
 def lp_data(
@@ -54,8 +81,13 @@ def lp_data(
     rows = np.zeros((k, k + 1))
     rows[np.arange(k), np.arange(k)] = -rho
     rows[:, k] = coef_a
-    c_min = np.asarray(robot.c_min, float)[live]
-    c_max = np.asarray(robot.c_max, float)[live]
+    c_min, c_max = torque_bounds_np(
+        np.asarray(robot.c_min, float)[live],
+        np.asarray(robot.c_max, float)[live],
+        np.asarray(robot.omega_0, float)[live],
+        np.asarray(robot.p_max, float)[live],
+        ld / rho,  # motor speed omega = l'/rho (eq. 6)
+    )
     a_ub = np.vstack([rows, -rows])  # c <= c_max ; -c <= -c_min
     b_ub = np.concatenate([c_max - const, -(c_min - const)])
     return a_eq, b_eq, a_ub, b_ub, lb, ub
@@ -202,12 +234,13 @@ def connect_lp_highs(robot: CableRobot, r, v, sp, broken: int, actuator: bool = 
     big_c = -(k / mass)[:, None] * (u @ s) - np.diag(rho)
     c0 = -(k / mass) * (u @ mg) - kappa
     a_ub, b_ub = [-(d @ s)], [d @ mg]
+    c_lo, c_hi = torque_bounds_np(robot.c_min, robot.c_max, robot.omega_0, robot.p_max, -uv / rho)
     if actuator:
         for i in range(len(a)):
             if i == broken:
                 continue
             a_ub += [big_c[i], -big_c[i]]
-            b_ub += [robot.c_max[i] - c0[i], c0[i] - robot.c_min[i]]
+            b_ub += [c_hi[i] - c0[i], c0[i] - c_lo[i]]
     bounds = [
         (0.0, 0.0) if i == broken else (float(robot.tau_min[i]), float(robot.tau_max[i]))
         for i in range(len(a))

@@ -228,9 +228,10 @@ def test_readme_library_example_gradient_is_not_zero(capsys):
 
 
 def test_derivative_maps_match_finite_differences_and_are_nan_where_infeasible(tmp_path):
-    from jaxcable.io.store import open_sweep, run_sweep
+    from jaxcable.io.store import open_sweep
     from jaxcable.io.sweep_file import load_sweep
     from jaxcable.maps import compute
+    from jaxcable.runs import run_sweep
 
     over = ["grid.x.num=13", "grid.y.num=9"]
     sf = load_sweep(ROOT / "sweeps" / "fig5_derivatives.toml", over)

@@ -25,6 +25,7 @@ LAYERS = {
     "jaxcable.studies": 4,
     "jaxcable.design": 5,
     "jaxcable.io": 6,
+    "jaxcable.runs": 6.5,  # the run layer: chunks here, on Dask workers, in job-array shards
     "jaxcable.examples": 6,  # the shipped files (data; read at the edge)
     "jaxcable.report": 7,
     "jaxcable.cli": 8,
@@ -136,6 +137,27 @@ def test_library_reads_no_environment_and_no_files_below_io():
         text = path.read_text()
         for banned in ("os.environ", "getenv(", "open(", "read_text(", "tomllib"):
             assert banned not in text, f"{name} uses {banned}"
+
+
+def _top_imports(path: Path) -> set[str]:
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+def test_only_the_run_layer_starts_processes():
+    """Issue 16: nothing below jaxcable.runs starts processes or talks to a cluster (the CLI
+    above it only passes flags)."""
+    banned = {"dask", "distributed", "subprocess", "multiprocessing", "concurrent"}
+    for name, path in MODULES.items():
+        if name.startswith("jaxcable.runs") or name == "jaxcable.cli":
+            continue
+        used = _top_imports(path) & banned
+        assert not used, f"{name} imports {sorted(used)}"
 
 
 def test_the_checker_catches_a_backward_import(tmp_path):

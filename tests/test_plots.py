@@ -85,7 +85,7 @@ def test_selection_errors_name_the_dimension():
 
 def test_plot_cli_errors(tmp_path, capsys):
     spec = load_sweep(SWEEPS / "rho_sweep.toml", ["grid.x.num=9", "grid.y.num=7"]).spec
-    from jaxcable.io.store import run_sweep
+    from jaxcable.runs import run_sweep
 
     run_sweep(spec, tmp_path / "r.zarr", progress=False)
     assert main(["plot", str(tmp_path / "r.zarr"), "--out", str(tmp_path / "a.png")]) == 2

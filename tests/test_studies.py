@@ -17,9 +17,10 @@ import xarray as xr
 import zarr
 
 from jaxcable.errors import ConfigError, StoreError
-from jaxcable.io import load_study, open_study, run_study
+from jaxcable.io import load_study, open_study
 from jaxcable.recovery import simulate
 from jaxcable.recovery.types import planning_settings
+from jaxcable.runs import run_study
 from jaxcable.studies import (
     Interval,
     Levels,

@@ -24,7 +24,8 @@ from jaxcable.chunks import decode_attr
 from jaxcable.cli import main
 from jaxcable.errors import StoreError
 from jaxcable.io import load_sweep, sweep_from_dict
-from jaxcable.io.store import open_sweep, run_sweep
+from jaxcable.io.store import open_sweep
+from jaxcable.runs import run_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
 SWEEPS = ROOT / "sweeps"

@@ -142,7 +142,7 @@ def test_stage_plant_prescribes_the_nominal_motion_before_the_failure(case_file)
         *(jnp.asarray(x)[..., None] for x in (c.r_fail, c.v_fail, c.t_fail, c.sp, c.broken))
     )
     carry0, l0 = jax.vmap(lambda c: ro._init(robot, c, settings), in_axes=-1, out_axes=-1)(cases)
-    cmd = ro.Command(jnp.zeros((3, 1)), jnp.full((4, 1), -1.9), jnp.ones((4, 1)), *[None] * 6)
+    cmd = ro.Command(jnp.zeros((3, 1)), jnp.full((4, 1), -1.9), jnp.ones((4, 1)), *[None] * 7)
     t = 0.2
     out = ro.plant_substeps(_ctx(cf, t), cases, l0, carry0, cmd)
     want = cf.case.r_fail + cf.case.v_fail * (t + 1e-3 - cf.case.t_fail)

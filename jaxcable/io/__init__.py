@@ -5,7 +5,8 @@ r"""The edge of the library: files in, stores out.
 * :mod:`~jaxcable.io.robot_file`, :mod:`~jaxcable.io.sweep_file`,
   :mod:`~jaxcable.io.case_file`: robot, sweep and failure-case files into typed objects
   (:class:`~jaxcable.io.sweep_file.SweepFile`, :class:`~jaxcable.io.case_file.CaseFile`);
-* :mod:`~jaxcable.io.store`: chunked, resumable Zarr stores.
+* :mod:`~jaxcable.io.store`: chunked, resumable Zarr stores (read and written here; run
+  chunk by chunk by :mod:`jaxcable.runs`).
 
 Nothing below this layer reads a file. Imports the engine layers; never the report or the CLI.
 """
@@ -17,8 +18,6 @@ from jaxcable.io.store import (
     SweepReport,
     open_study,
     open_sweep,
-    run_study,
-    run_sweep,
     write_dataset,
 )
 from jaxcable.io.study_file import StudyFile, load_study, study_from_dict
@@ -31,7 +30,6 @@ __all__ = [
     "StudyFile",
     "load_study",
     "open_study",
-    "run_study",
     "study_from_dict",
     "write_dataset",
     "SweepFile",
@@ -43,6 +41,5 @@ __all__ = [
     "load_sweep",
     "open_sweep",
     "robot_from_dict",
-    "run_sweep",
     "sweep_from_dict",
 ]

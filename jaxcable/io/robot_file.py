@@ -18,6 +18,10 @@ A robot file has two tables (units SI; ``sweeps/robots/paper.toml`` is the paper
     b = 1.6e-3                # viscous friction [N m s]
     c_min = -2.0              # torque bounds [N m]; pulling is negative
     c_max = 2.0
+    # optional, default inf (off): motor no-load speed [rad/s] and power limit [W]
+    # (docs/conventions.md, "Motor speed and power limits")
+    omega_0 = inf
+    p_max = inf
 
 Sweep, case and study files name a robot in their own ``[robot]`` table (:func:`robot_table`):
 a robot file (default: the paper's robot) with per-field overrides and the broken cable.
@@ -30,13 +34,22 @@ from pathlib import Path
 from typing import Any
 
 from jaxcable.errors import InputError
-from jaxcable.io.toml import Source, finite, read_toml, table
+from jaxcable.io.toml import Source, finite, numeric, read_toml, table
 from jaxcable.model.robot import CableRobot, make_robot, paper_robot
 
-__all__ = ["load_robot", "robot_from_dict", "robot_table", "ROBOT_KEYS", "ACTUATOR_KEYS"]
+__all__ = [
+    "load_robot",
+    "robot_from_dict",
+    "robot_table",
+    "ROBOT_KEYS",
+    "ACTUATOR_KEYS",
+    "SPEED_KEYS",
+]
 
 ROBOT_KEYS = ("anchors", "mass", "gravity", "tau_min", "tau_max")
 ACTUATOR_KEYS = ("rho", "jm", "b", "c_min", "c_max")
+#: Optional ``[actuator]`` keys, ``inf`` (off) by default: the motor speed and power limits.
+SPEED_KEYS = ("omega_0", "p_max")
 ROBOT_DOC = "docs/sweeps.md"
 _TOP_KEYS = ("name", "description", "robot", "actuator")
 
@@ -52,12 +65,18 @@ def robot_from_dict(data: dict[str, Any], where: str | Source = "<robot>") -> Ca
     if unknown:
         raise source.error((), f"unknown key(s) {unknown}; expected {list(_TOP_KEYS)}")
     values: dict[str, Any] = {}
-    for name, keys in (("robot", ROBOT_KEYS), ("actuator", ACTUATOR_KEYS)):
+    for name, keys, extra in (
+        ("robot", ROBOT_KEYS, ()),
+        ("actuator", ACTUATOR_KEYS, SPEED_KEYS),
+    ):
         if name not in data:
             raise source.error((), f"missing table [{name}]{source.see_doc()}")
-        tab = table(data, name, keys, source, required=keys)
+        tab = table(data, name, keys + extra, source, required=keys)
         for key in keys:
             values[key] = finite(tab[key], source, (name, key))
+        for key in extra:  # may be inf (off); make_robot checks they are positive
+            if key in tab:
+                values[key] = numeric(tab[key], source, (name, key))
     try:
         return make_robot(**values)
     except InputError as err:
@@ -81,7 +100,13 @@ def robot_table(
     False: a study's broken cables are in its ``[states]``).
 
     Returns ``(robot, broken, table)``."""
-    allowed = ("file", *(("broken",) if broken else ()), *ROBOT_KEYS, *ACTUATOR_KEYS)
+    allowed = (
+        "file",
+        *(("broken",) if broken else ()),
+        *ROBOT_KEYS,
+        *ACTUATOR_KEYS,
+        *SPEED_KEYS,
+    )
     rob = table(data, "robot", allowed, source)
     if "file" in rob:
         if not isinstance(rob["file"], str):
@@ -91,9 +116,9 @@ def robot_table(
     else:
         robot = paper_robot()
     changes = {
-        k: finite(v, source, ("robot", k))
+        k: (numeric if k in SPEED_KEYS else finite)(v, source, ("robot", k))
         for k, v in rob.items()
-        if k in ROBOT_KEYS + ACTUATOR_KEYS
+        if k in ROBOT_KEYS + ACTUATOR_KEYS + SPEED_KEYS
     }
     if changes:
         try:

@@ -17,20 +17,21 @@ reads with no warning: its variables, coordinates and attributes are those of th
   its own metadata, and holding nothing but its own arrays); any other file or folder is
   refused, before any work starts (:func:`check_output`).
 
-:func:`run_sweep` / :func:`open_sweep` and :func:`run_study` / :func:`open_study` are the
-entry points of sweeps and failure studies, on the generic :func:`run_result` /
-:func:`open_result`; single rollouts are written by :func:`write_dataset`.
+This module only reads and writes (:func:`prepare_store`, :func:`write_chunk`,
+:func:`finish_store`, :func:`store_lock`, :func:`open_result`); running chunks (where, in which
+order, with which progress, on which workers) is :mod:`jaxcable.runs`. :func:`open_sweep` and
+:func:`open_study` open the finished results; single rollouts are written by
+:func:`write_dataset`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
 import shutil
-import time
 import warnings
-from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -38,12 +39,7 @@ import numpy as np
 from jaxcable.chunks import Plan, ResultLayout, decode_attr, encode_attrs
 from jaxcable.errors import StoreError
 from jaxcable.maps.dataset import FORMAT as SWEEP_FORMAT
-from jaxcable.maps.dataset import sweep_layout
-from jaxcable.maps.engine import DEFAULT_CHUNK_ITEMS, iter_chunks
-from jaxcable.maps.spec import SweepSpec
 from jaxcable.studies.engine import FORMAT as STUDY_FORMAT
-from jaxcable.studies.engine import iter_study_chunks, study_layout
-from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, StudySpec
 
 __all__ = [
     "StoreReport",
@@ -51,16 +47,22 @@ __all__ = [
     "check_output",
     "is_store",
     "store_format",
-    "run_result",
+    "OpenedStore",
+    "prepare_store",
+    "write_chunk",
+    "chunks_done",
+    "finish_store",
+    "store_lock",
+    "remove_lock_files",
+    "StoreInUse",
     "open_result",
     "write_dataset",
-    "run_sweep",
+    "write_group",
     "open_sweep",
-    "run_study",
     "open_study",
     "decode_planning",
-    "write_trajectories",
     "PROGRESS_GROUP",
+    "LOCK_PREFIX",
 ]
 
 #: The sub-group holding the resume record (hidden from the dataset view).
@@ -86,7 +88,7 @@ class StoreReport:
         return self.items / self.seconds if self.seconds > 0 else float("nan")
 
 
-#: Kept for 0.1 callers: the report of :func:`run_sweep`.
+#: Kept for 0.1 callers: the report of :func:`jaxcable.runs.run_sweep`.
 SweepReport = StoreReport
 
 
@@ -111,11 +113,34 @@ def is_store(path: str | Path) -> bool:
     return store_format(path) is not None
 
 
+#: Lock files of the run layer (``flock``; :func:`store_lock`) live in the store directory and
+#: are the store's own: they never make it foreign.
+LOCK_PREFIX = ".jaxcable-"
+
+
+#: zarr-python warns about files it does not know when it lists a group (our lock files);
+#: they are the run layer's, and known.
+_LOCK_WARNING = r"Object at \.jaxcable-.*\.lock is not recognized"
+
+
+@contextlib.contextmanager
+def _quiet_locks():
+    from zarr.errors import ZarrUserWarning
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=_LOCK_WARNING, category=ZarrUserWarning)
+        yield
+
+
+def _own_lock(name: str) -> bool:
+    return name.startswith(LOCK_PREFIX) and name.endswith(".lock")
+
+
 def _foreign_entries(path: Path) -> list[str]:
     """Entries of a store directory that are not its own (Zarr metadata, arrays, groups)."""
     foreign = []
     for entry in path.iterdir():
-        if entry.name == "zarr.json":
+        if entry.name == "zarr.json" or _own_lock(entry.name):
             continue
         if entry.is_dir() and (entry / "zarr.json").is_file():
             continue
@@ -146,7 +171,7 @@ def check_output(path: str | Path, *, overwrite: bool = False, expect: str | Non
             f"{path}: is a file, not a store; refusing to replace it", fix=fix, cli_fix=cli_fix
         )
     if path.is_dir():
-        if not any(path.iterdir()):
+        if not any(not _own_lock(e.name) for e in path.iterdir()):
             state = "new"
         elif not is_store(path):
             raise StoreError(
@@ -185,16 +210,67 @@ def check_output(path: str | Path, *, overwrite: bool = False, expect: str | Non
 
 
 def _remove_store(path: Path) -> None:
-    """Delete a jaxcable store (checked by :func:`check_output`: nothing foreign inside)."""
+    """Delete a jaxcable store's data (checked by :func:`check_output`: nothing foreign
+    inside); the lock files stay (a lock held by this process must outlive the data)."""
     if not is_store(path) or _foreign_entries(path):
         raise StoreError(f"{path}: not a jaxcable store; refusing to delete it")
-    shutil.rmtree(path)
+    for entry in path.iterdir():
+        if _own_lock(entry.name):
+            continue
+        if entry.is_dir():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+
+
+def remove_lock_files(path: str | Path) -> None:
+    r"""Remove the run layer's lock files from a finished store (called by the run that
+    consolidated it, while it still holds its locks), so that a finished store holds nothing
+    but Zarr's own files."""
+    for entry in Path(path).iterdir():
+        if _own_lock(entry.name):
+            with contextlib.suppress(FileNotFoundError):
+                entry.unlink()
+
+
+class StoreInUse(StoreError):
+    """Another process holds the store's lock (a second run on a store in use)."""
+
+
+@contextlib.contextmanager
+def store_lock(path: str | Path, name: str = "run", *, shared: bool = False, wait: bool = False):
+    r"""Hold the store's lock ``name`` (an advisory ``flock`` on ``path/.jaxcable-NAME.lock``)
+    for the duration of the ``with`` block: exclusive, or ``shared`` (several holders). Without
+    ``wait``, a lock held by another process raises :class:`StoreInUse` at once. A process
+    that dies releases its locks (no stale lock to clean up). Works between processes of one
+    host and on file systems with working ``flock`` (local disks; most cluster file systems
+    with their lock daemon)."""
+    import fcntl
+
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    lock = path / f"{LOCK_PREFIX}{name}.lock"
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        mode = fcntl.LOCK_SH if shared else fcntl.LOCK_EX
+        try:
+            fcntl.flock(fd, mode | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            raise StoreInUse(
+                f"{path}: in use by another run (its {name} lock is held)",
+                fix="wait for it to finish, or choose another path",
+                cli_fix="wait for it to finish (or stop it), or choose another --out",
+            ) from None
+        yield
+    finally:
+        os.close(fd)
 
 
 def _create(path: Path, layout: ResultLayout):
     import zarr
 
-    group = zarr.open_group(str(path), mode="w", zarr_format=3)
+    # mode "a", not "w": "w" would delete the run layer's lock files, held while we write.
+    group = zarr.open_group(str(path), mode="a", zarr_format=3)
     group.attrs.update(encode_attrs(layout.all_attrs()))
     coord_names = []
     for name, (dims, values, attrs) in layout.coords.items():
@@ -254,6 +330,7 @@ def _consolidate(path: Path) -> None:
         # the Zarr v3 specification; zarr-python and xarray read it (and it is only a cache of
         # the per-array metadata, which stays in place).
         warnings.filterwarnings("ignore", message="Consolidated metadata", category=ZarrUserWarning)
+        warnings.filterwarnings("ignore", message=_LOCK_WARNING, category=ZarrUserWarning)
         zarr.consolidate_metadata(str(path))
 
 
@@ -292,36 +369,30 @@ def _open_existing(path: Path, layout: ResultLayout, what: str):
     return group, done_arr, layout
 
 
-def run_result(
-    layout: ResultLayout,
-    path: str | Path,
-    compute: Callable[[ResultLayout, list[int]], Iterable[tuple[int, tuple, dict]]],
-    *,
-    what: str,
-    overwrite: bool = False,
-    progress: bool = True,
-    unit: str = "item",
-    desc: str | None = None,
-) -> StoreReport:
-    r"""Compute a chunked result into the store ``path``, resuming a store of the same result.
+@dataclasses.dataclass(frozen=True)
+class OpenedStore:
+    r"""A store ready to receive chunks (:func:`prepare_store`): its ``layout`` (a resumed
+    store keeps its own chunks), the chunks still ``todo``, those already present
+    (``skipped``, verified) and those ``repaired`` (recorded as done, data missing)."""
 
-    Args:
-        layout: what the result holds (a store of another fingerprint is refused).
-        path: the store directory (created, with its parents).
-        compute: ``compute(layout, chunks)`` yields ``(k, region, {variable: array})`` for the
-            chunk indices asked for (in any order; arrays of the region's shape).
-        what: the result kind in messages and attribute names (``"sweep"``, ``"study"``).
-        overwrite: replace a jaxcable store of another result (never another file or folder).
-        progress: a progress bar (items per second, time left) on stderr.
-        unit, desc: the progress bar's unit and label.
+    path: Path
+    layout: ResultLayout
+    todo: tuple[int, ...]
+    skipped: int
+    repaired: int
+
+
+def prepare_store(
+    layout: ResultLayout, path: str | Path, *, what: str, overwrite: bool = False
+) -> OpenedStore:
+    r"""Create the store ``path`` for ``layout``, or open a store of the same result to resume
+    it (a store of another fingerprint is refused; ``overwrite`` replaces a jaxcable store of
+    another result, never another file or folder), and verify its resume record.
 
     Raises:
         StoreError: ``path`` holds something else, or cannot be written (before any work).
     """
-    from tqdm.auto import tqdm
-
     path = Path(path)
-    t0 = time.perf_counter()
     state = check_output(path, overwrite=overwrite, expect=layout.format)
     if state == "resume":
         try:
@@ -336,46 +407,43 @@ def run_result(
         path.mkdir(parents=True, exist_ok=True)
         group = _create(path, layout)
         done_arr = group[PROGRESS_GROUP]["chunk_done"]
-    done_arr = _writing(done_arr)
-    plan = layout.plan
     done = np.asarray(done_arr[...], bool)
     repaired = 0
     for k in np.flatnonzero(done):
         if not _chunk_present(path, layout, int(k)):
             done[k] = False
             repaired += 1
-    todo = [int(k) for k in np.flatnonzero(~done)]
-    arrays = {name: _writing(group[name]) for name in layout.variables}
-    bar = tqdm(
-        total=plan.n_items,
-        initial=plan.n_items - sum(plan.items(k) for k in todo),
-        unit=unit,
-        unit_scale=True,
-        desc=desc or layout.attrs.get(f"{what}_name", what),
-        disable=not progress or not todo,
-        smoothing=0.1,
-    )
-    computed = 0
-    try:
-        for k, region, values in compute(layout, todo):
-            for name, value in values.items():
-                arrays[name][region] = value
-            done_arr[k] = True  # only after the chunk's data is on disk
-            computed += 1
-            bar.update(plan.items(k))
-    finally:
-        bar.close()
-    if computed == len(todo):
-        _consolidate(path)
-    return StoreReport(
-        path=str(path),
-        n_chunks=plan.n_chunks,
-        computed=computed,
-        skipped=plan.n_chunks - len(todo),
-        items=sum(plan.items(k) for k in todo),
-        seconds=time.perf_counter() - t0,
-        repaired=repaired,
-    )
+    todo = tuple(int(k) for k in np.flatnonzero(~done))
+    return OpenedStore(path, layout, todo, layout.plan.n_chunks - len(todo), repaired)
+
+
+def write_chunk(path: str | Path, layout: ResultLayout, k: int, region, values: dict) -> None:
+    r"""Write chunk ``k`` (``values``: variable -> array of the region's shape) into the store
+    at ``path``, then record it done. Any process may call it for its own chunks (each chunk is
+    its own Zarr chunk in every variable and in the resume record, so writers never share a
+    file)."""
+    import zarr
+
+    group = zarr.open_group(str(path), mode="r+")
+    for name, value in values.items():
+        _writing(group[name])[region] = value
+    _writing(group[PROGRESS_GROUP]["chunk_done"])[k] = True  # only after the data is on disk
+
+
+def chunks_done(path: str | Path) -> np.ndarray:
+    """The resume record of the store at ``path`` (bool per chunk)."""
+    import zarr
+
+    group = zarr.open_group(str(path), mode="r")
+    return np.asarray(group[PROGRESS_GROUP]["chunk_done"][...], bool)
+
+
+def finish_store(path: str | Path) -> bool:
+    """Consolidate the store at ``path`` if every chunk is done; returns whether it was."""
+    complete = bool(chunks_done(path).all())
+    if complete:
+        _consolidate(Path(path))
+    return complete
 
 
 def open_result(path: str | Path, fmt: str, what: str, *, require_complete: bool = True):
@@ -392,7 +460,7 @@ def open_result(path: str | Path, fmt: str, what: str, *, require_complete: bool
     if found is None:
         raise StoreError(
             f"{path}: not a jaxcable store",
-            fix=f"write one with jaxcable.io.run_{what}(...)",
+            fix=f"write one with jaxcable.runs.run_{what}(...)",
             cli_fix=f"write one with `jaxcable {what} CONFIG --out {path}`",
         )
     if found != fmt:
@@ -412,7 +480,8 @@ def open_result(path: str | Path, fmt: str, what: str, *, require_complete: bool
     consolidated = (path / "zarr.json").is_file() and "consolidated_metadata" in json.loads(
         (path / "zarr.json").read_text()
     )
-    return xr.open_dataset(path, engine="zarr", consolidated=consolidated)
+    with _quiet_locks():
+        return xr.open_dataset(path, engine="zarr", consolidated=consolidated)
 
 
 def write_dataset(ds, path: str | Path, *, overwrite: bool = False) -> None:
@@ -441,50 +510,6 @@ def write_dataset(ds, path: str | Path, *, overwrite: bool = False) -> None:
 # --------------------------------------------------------------------------- sweeps
 
 
-def _sweep_chunks(spec: SweepSpec, devices) -> Callable:
-    def compute(layout: ResultLayout, todo: list[int]) -> Iterator:
-        yield from iter_chunks(spec, layout.plan, todo, devices=devices)
-
-    return compute
-
-
-def run_sweep(
-    spec: SweepSpec,
-    path: str | Path,
-    *,
-    chunk_items: int = DEFAULT_CHUNK_ITEMS,
-    overwrite: bool = False,
-    progress: bool = True,
-    devices=None,
-) -> StoreReport:
-    r"""Evaluate a sweep into the Zarr store ``path``, chunk by chunk, resuming if the store
-    already holds part of the same sweep (see the module docstring).
-
-    Args:
-        spec: the sweep.
-        path: the store directory (created, with its parents).
-        chunk_items: items per chunk for a new store (a resumed store keeps its own chunks).
-        overwrite: replace a jaxcable store of a different result (never needed to resume;
-            never another file or folder).
-        progress: show a progress bar (items per second and time left) on stderr.
-        devices: JAX devices to shard over (default: all local devices).
-
-    Raises:
-        StoreError: ``path`` exists and holds something else, or cannot be written.
-    """
-    layout = sweep_layout(spec, chunk_items)
-    return run_result(
-        layout,
-        path,
-        _sweep_chunks(spec, devices),
-        what="sweep",
-        overwrite=overwrite,
-        progress=progress,
-        unit="pair",
-        desc=spec.name,
-    )
-
-
 def open_sweep(path: str | Path, *, require_complete: bool = True):
     r"""Open a sweep store as an :class:`xarray.Dataset` (lazy).
 
@@ -495,39 +520,6 @@ def open_sweep(path: str | Path, *, require_complete: bool = True):
 
 
 # --------------------------------------------------------------------------- failure studies
-
-
-def run_study(
-    spec: StudySpec,
-    path: str | Path,
-    *,
-    chunk_states: int = DEFAULT_CHUNK_STATES,
-    overwrite: bool = False,
-    progress: bool = True,
-    devices=None,
-) -> StoreReport:
-    r"""Roll out a failure study into the Zarr store ``path``, chunk by chunk, resuming a store
-    of the same study (see the module docstring): one compilation per planning variant, each
-    chunk sharded over ``devices`` (default: all local devices).
-
-    Raises:
-        StoreError: ``path`` exists and holds something else, or cannot be written.
-    """
-    layout = study_layout(spec, chunk_states)
-
-    def compute(layout: ResultLayout, todo: list[int]):
-        return iter_study_chunks(spec, layout.plan, todo, devices=devices)
-
-    return run_result(
-        layout,
-        path,
-        compute,
-        what="study",
-        overwrite=overwrite,
-        progress=progress,
-        unit="rollout",
-        desc=spec.name,
-    )
 
 
 def open_study(path: str | Path, *, require_complete: bool = True, names: bool = True):
@@ -551,55 +543,8 @@ def decode_planning(ds):
     return ds.assign_coords(planning=("planning", labels, ds["planning"].attrs))
 
 
-def write_trajectories(spec: StudySpec, path: str | Path, states: list[int], decimate: int = 10):
-    r"""Roll out the chosen ``states`` of a study again with their time series, keep every
-    ``decimate``-th control step, and write them into the study store at ``path`` as the group
-    ``trajectories`` (``xarray.open_dataset(path, engine="zarr", group="trajectories")``):
-    dimensions ``planning``, ``kept`` (the states), ``time``, ``axis`` and ``cable``. The batch
-    path keeps no time series; this bounds their memory to the states asked for."""
-    import jax
-    import jax.numpy as jnp
-    import xarray as xr
-
-    from jaxcable.recovery.rollout import rollout
-
-    if not states:
-        return
-    if decimate < 1:
-        raise StoreError(f"decimate: expected a positive step, got {decimate}")
-    chosen = spec.states.take(np.asarray(states))
-    cases = chosen.cases(jnp.result_type(float))
-    per_variant = []
-    for planning in spec.planning:
-        settings = spec.settings_at(planning, {p.name: float(p.values[0]) for p in spec.params})
-        robot = spec.robot_at({p.name: float(p.values[0]) for p in spec.params})
-        traj, _ = rollout(robot, cases, settings, record=True)
-        per_variant.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:, ::decimate], traj))
-    t = per_variant[0].t[0]
-    m = spec.robot.n_cables
-
-    def stack(name):
-        return np.stack([getattr(tr, name) for tr in per_variant])
-
-    ds = xr.Dataset(
-        {
-            "r": (("planning", "kept", "time", "axis"), stack("r"), {"units": "m"}),
-            "v": (("planning", "kept", "time", "axis"), stack("v"), {"units": "m/s"}),
-            "tension": (("planning", "kept", "time", "cable"), stack("tau"), {"units": "N"}),
-            "torque": (("planning", "kept", "time", "cable"), stack("c"), {"units": "N m"}),
-            "phase": (("planning", "kept", "time"), stack("phase").astype(np.int32), {}),
-        },
-        coords={
-            "planning": (
-                "planning",
-                np.arange(len(spec.planning)),
-                {"flag_meanings": " ".join(spec.planning)},
-            ),
-            "kept": ("kept", np.asarray(states), {"long_name": "state index in the study"}),
-            "time": ("time", t, {"units": "s"}),
-            "cable": ("cable", np.arange(1, m + 1)),
-        },
-        attrs={"decimate": int(decimate)},
-    )
-    ds.to_zarr(Path(path), group="trajectories", mode="w", consolidated=False, zarr_format=3)
+def write_group(ds, path: str | Path, group: str) -> None:
+    r"""Write a small dataset as the sub-group ``group`` of the store at ``path`` (kept
+    trajectories), then consolidate the store's metadata again."""
+    ds.to_zarr(Path(path), group=group, mode="w", consolidated=False, zarr_format=3)
     _consolidate(Path(path))

@@ -22,6 +22,12 @@ So for a fixed ``a`` every tension lives in its own interval
 ``hi_l(a) = min(tau_max, Q_l + q_l a)``, ``P_l = (-c_max - kappa_l)/rho_l``,
 ``Q_l = (-c_min - kappa_l)/rho_l``, ``q_l = -e_l/rho_l``. This is what makes the exact
 solvers of :mod:`jaxcable.limits.exact` possible.
+
+Motor speed and power limits: at the sample's velocity the motor speeds
+``omega_l = -(u_l . v)/rho_l`` are fixed, so the speed-dependent torque bounds
+(:func:`jaxcable.model.robot.speed_torque_bounds`) are constants of the sample and the torque
+rows stay affine in ``a``. :func:`build_problem` puts those effective bounds in ``c_min`` and
+``c_max`` (the static bounds exactly when the limits are off), so every kernel applies them.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxcable.model.robot import CableRobot
+from jaxcable.model.robot import CableRobot, motor_speed, speed_torque_bounds
 from jaxcable.model.vectors import Vec, chain, select_live, unstack3, vdot, vnorm
 
 
@@ -51,7 +57,7 @@ class LineProblem(NamedTuple):
     rho: tuple
     e: tuple  # torque per unit acceleration along d (see module docstring)
     kappa: tuple  # velocity-dependent torque terms
-    c_min: tuple
+    c_min: tuple  # the effective (speed-dependent) torque bounds at the sample's velocity
     c_max: tuple
     valid: jax.Array  # () bool: pose and input are usable (see build_problem)
 
@@ -75,9 +81,11 @@ def build_problem(
 ) -> LineProblem:
     r"""Reduce eqs. 17 and 20-21 at one sample to a :class:`LineProblem`.
 
-    ``d`` is normalised here. ``valid`` is False when ``d`` has zero length, when ``r`` lies on
-    a live anchor (a cable of zero length has no direction), or when ``broken`` is out of range;
-    such samples come back infeasible with NaN limits, never as an exception.
+    ``d`` is normalised here. ``c_min``/``c_max`` are the motors' torque bounds at their
+    speeds ``-(u_l . v)/rho_l`` (:func:`~jaxcable.model.robot.speed_torque_bounds`).
+    ``valid`` is False when ``d`` has zero length, when ``r`` lies on a live anchor (a cable
+    of zero length has no direction), or when ``broken`` is out of range; such samples come
+    back infeasible with NaN limits, never as an exception.
     """
     m = robot.n_cables
     dtype = r.dtype
@@ -91,13 +99,13 @@ def build_problem(
 
     # Select the live cables' data first (robot-level: with a scalar ``broken`` this is done
     # once per batch, not per sample), then compute only for them.
-    fields = ("tau_min", "tau_max", "rho", "jm", "b", "c_min", "c_max")
+    fields = ("tau_min", "tau_max", "rho", "jm", "b", "c_min", "c_max", "omega_0", "p_max")
     per_cable = [
         (tuple(robot.anchors[i, c] for c in range(3)), {f: getattr(robot, f)[i] for f in fields})
         for i in range(m)
     ]
     live = select_live(per_cable, broken)
-    u, e, kappa, on_anchor = [], [], [], []
+    u, e, kappa, on_anchor, c_min, c_max = [], [], [], [], [], []
     for anchor, par in live:
         vec = tuple(anchor[c] - rv[c] for c in range(3))  # eq. 28
         length = vnorm(vec)
@@ -111,8 +119,13 @@ def build_problem(
         kappa.append(k_inertia * udot_v + par["b"] / par["rho"] * uv)
         e.append(k_inertia * vdot(ul, dv))
         u.append(ul)
-    tau_min, tau_max, rho, c_min, c_max = (
-        tuple(par[f] for _, par in live) for f in ("tau_min", "tau_max", "rho", "c_min", "c_max")
+        lo, hi = speed_torque_bounds(
+            par["c_min"], par["c_max"], par["omega_0"], par["p_max"], motor_speed(par["rho"], uv)
+        )
+        c_min.append(lo)
+        c_max.append(hi)
+    tau_min, tau_max, rho = (
+        tuple(par[f] for _, par in live) for f in ("tau_min", "tau_max", "rho")
     )
 
     valid = (dnorm > tiny) & ~chain(jnp.logical_or, on_anchor)
@@ -128,7 +141,7 @@ def build_problem(
         rho=rho,
         e=tuple(e),
         kappa=tuple(kappa),
-        c_min=c_min,
-        c_max=c_max,
+        c_min=tuple(c_min),
+        c_max=tuple(c_max),
         valid=valid,
     )

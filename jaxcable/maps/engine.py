@@ -4,7 +4,7 @@ r"""The sweep engine: a :class:`~jaxcable.maps.spec.SweepSpec` evaluated chunk b
 :func:`iter_chunks` evaluates the chunks with one jitted kernel per variant (the single-sample
 :func:`jaxcable.limits.limits_kernel`, vmapped, sharded over all local devices);
 :func:`compute` keeps the results in memory as an :class:`xarray.Dataset`
-(:mod:`jaxcable.maps.dataset`); :func:`jaxcable.io.store.run_sweep` writes them to a
+(:mod:`jaxcable.maps.dataset`); :func:`jaxcable.runs.run_sweep` writes them to a
 resumable Zarr store.
 
 Directions: towards the target ``d = target - r`` (zero within :data:`AT_TARGET` of the target
@@ -249,7 +249,7 @@ def _collect(pending, n_outer):
 
 def compute(spec: SweepSpec, chunk_items: int = DEFAULT_CHUNK_ITEMS, *, devices=None):
     r"""Evaluate a whole sweep in memory; returns the labelled :class:`xarray.Dataset` (the
-    same layout and attributes as a store written by :func:`jaxcable.io.store.run_sweep`)."""
+    same layout and attributes as a store written by :func:`jaxcable.runs.run_sweep`)."""
     layout = plan(spec, chunk_items)
     arrays: dict[str, np.ndarray] = {}
     for _, region, values in iter_chunks(spec, layout, devices=devices):

@@ -10,7 +10,10 @@ from jaxcable.model.robot import (
     PER_CABLE_FIELDS,
     CableRobot,
     make_robot,
+    motor_speed,
     paper_robot,
+    speed_torque_bounds,
+    torque_bounds,
     validate_robot,
 )
 
@@ -20,7 +23,10 @@ __all__ = [
     "PER_CABLE_FIELDS",
     "kinematics",
     "make_robot",
+    "motor_speed",
     "paper_robot",
+    "speed_torque_bounds",
+    "torque_bounds",
     "validate_robot",
     "vectors",
 ]

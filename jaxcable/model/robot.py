@@ -8,6 +8,10 @@ broadcast), so kernels never branch on how a parameter was given.
 Cable numbering: code indexes cables from 0; the paper's (inferred) cable 1..4 are indices
 0..3 with anchors at the corners (0,0,h), (L1,0,h), (L1,L2,h), (0,L2,h)
 (``shared/PAPER-NOTES.md``). User-facing text says "cable i+1".
+
+Motor speed and power limits (optional, off by default: ``omega_0 = p_max = +inf``): at motor
+speed ``omega`` the torque bounds shrink to :func:`torque_bounds` (docs/conventions.md,
+"Motor speed and power limits").
 """
 
 from __future__ import annotations
@@ -30,10 +34,26 @@ __all__ = [
     "robot_dict",
     "check_in_frame",
     "PER_CABLE_FIELDS",
+    "SPEED_FIELDS",
+    "motor_speed",
+    "speed_torque_bounds",
+    "torque_bounds",
 ]
 
 #: Fields that hold one value per cable (shape ``(m,)``).
-PER_CABLE_FIELDS = ("tau_min", "tau_max", "rho", "jm", "b", "c_min", "c_max")
+PER_CABLE_FIELDS = (
+    "tau_min",
+    "tau_max",
+    "rho",
+    "jm",
+    "b",
+    "c_min",
+    "c_max",
+    "omega_0",
+    "p_max",
+)
+#: The motor speed and power limits: positive, ``+inf`` (the default) switches them off.
+SPEED_FIELDS = ("omega_0", "p_max")
 
 # Table 1 of the paper; rho from PAPER-NOTES.md (Table 1 omits it).
 PAPER_L1, PAPER_L2, PAPER_H = 2.4, 1.6, 1.0
@@ -54,6 +74,9 @@ PAPER_DEFAULTS: dict[str, Any] = dict(
     b=1.6e-3,
     c_min=-2.0,
     c_max=2.0,
+    # No speed or power limit (the paper's motors): the torque bounds hold at every speed.
+    omega_0=np.inf,
+    p_max=np.inf,
 )
 
 
@@ -71,7 +94,12 @@ class CableRobot:
         jm: ``(m,)`` motor inertia [kg m^2] (eq. 4).
         b: ``(m,)`` motor viscous friction [N m s] (eq. 4).
         c_min, c_max: ``(m,)`` motor torque bounds [N m]. A pulling motor has negative torque
-            (eq. 7 convention of the notes), so ``c_min`` is the pulling limit.
+            (eq. 7 convention of the notes), so ``c_min`` is the pulling limit. They are the
+            stall torques of the torque-speed line below.
+        omega_0: ``(m,)`` motor no-load speed [rad/s]: the torque a motor gives in the direction
+            of its motion falls linearly from the stall torque at rest to zero at
+            ``|omega| = omega_0`` (:func:`torque_bounds`). ``+inf`` (default): no speed limit.
+        p_max: ``(m,)`` motor power limit [W]: ``|c omega| <= p_max``. ``+inf`` (default): none.
     """
 
     anchors: jax.Array
@@ -84,6 +112,8 @@ class CableRobot:
     b: jax.Array
     c_min: jax.Array
     c_max: jax.Array
+    omega_0: jax.Array
+    p_max: jax.Array
 
     @property
     def n_cables(self) -> int:
@@ -150,12 +180,15 @@ def make_robot(
     b: Any,
     c_min: Any,
     c_max: Any,
+    omega_0: Any = np.inf,
+    p_max: Any = np.inf,
     _changed: tuple[str, ...] = (),
 ) -> CableRobot:
     r"""Build a :class:`CableRobot`, broadcasting per-cable scalars to shape ``(m,)``.
 
     Every argument may be a Python number, a NumPy/JAX array or a JAX tracer. Concrete values
     are validated (:func:`validate_robot`); traced values are not (they cannot be inspected).
+    ``omega_0`` and ``p_max`` (motor speed and power limits) default to ``+inf``: off.
 
     Raises:
         InputError: (a ``ValueError``) a field has the wrong shape or an invalid value; the
@@ -182,7 +215,15 @@ def make_robot(
         )
     per_cable = {}
     for name, value in dict(
-        tau_min=tau_min, tau_max=tau_max, rho=rho, jm=jm, b=b, c_min=c_min, c_max=c_max
+        tau_min=tau_min,
+        tau_max=tau_max,
+        rho=rho,
+        jm=jm,
+        b=b,
+        c_min=c_min,
+        c_max=c_max,
+        omega_0=omega_0,
+        p_max=p_max,
     ).items():
         arr = _as_float(value).astype(dtype)
         if arr.shape not in ((), (m,)):
@@ -201,7 +242,8 @@ def validate_robot(robot: CableRobot, *, changed: tuple[str, ...] = ()) -> None:
     r"""Check the values of a robot whose leaves are concrete; raise :class:`InputError` naming
     the field and what is expected. Traced leaves are skipped.
 
-    Checks: finite values; positive mass and drum radius; non-negative inertia and friction;
+    Checks: finite values (``omega_0`` and ``p_max`` may be ``+inf``: off); positive mass, drum
+    radius, no-load speed and power limit; non-negative inertia and friction;
     ``0 <= tau_min <= tau_max``; ``c_min < c_max``; anchors that are distinct and not all on
     one line (coplanar anchors, the suspended robot, are valid). A pairwise check that fails
     names the field in ``changed`` (the one the caller just set) where there is one."""
@@ -214,6 +256,10 @@ def validate_robot(robot: CableRobot, *, changed: tuple[str, ...] = ()) -> None:
 
     vals = {f.name: _concrete(getattr(robot, f.name)) for f in dataclasses.fields(robot)}
     for name, v in vals.items():
+        if name in SPEED_FIELDS:
+            ok = None if v is None else ~np.isnan(v) & (v > 0)
+            check(name, ok, "positive values (inf: no limit)", v)
+            continue
         check(name, None if v is None else np.isfinite(v), "finite values", v)
     mass, rho = vals["mass"], vals["rho"]
     check("mass", None if mass is None else mass > 0, "a positive mass [kg]", mass)
@@ -266,9 +312,10 @@ def paper_robot(**overrides: Any) -> CableRobot:
     r"""The robot of the paper's Table 1 with the anchors and drum radius of the notes.
 
     Keyword overrides (any of ``anchors`` ``(m, 3)``, ``mass``, ``gravity``, ``tau_min``,
-    ``tau_max``, ``rho``, ``jm``, ``b``, ``c_min``, ``c_max``) replace the defaults and may be
-    JAX values, tracers included, so that ``jax.grad(lambda rho: f(paper_robot(rho=rho)))``
-    works. Changing ``anchors`` changes the number of cables.
+    ``tau_max``, ``rho``, ``jm``, ``b``, ``c_min``, ``c_max``, ``omega_0``, ``p_max``) replace
+    the defaults and may be JAX values, tracers included, so that
+    ``jax.grad(lambda rho: f(paper_robot(rho=rho)))`` works. Changing ``anchors`` changes the
+    number of cables.
     """
     unknown = set(overrides) - set(PAPER_DEFAULTS)
     if unknown:
@@ -280,7 +327,8 @@ def paper_robot(**overrides: Any) -> CableRobot:
 
 
 def robot_dict(robot: CableRobot) -> dict:
-    """The robot's fields as plain lists (the ``robot`` attribute of stores)."""
+    """The robot's fields as plain lists (the ``robot`` attribute of stores; ``omega_0`` and
+    ``p_max`` are ``inf`` where off, which JSON writes as ``Infinity``)."""
     return {f.name: np.asarray(getattr(robot, f.name)).tolist() for f in dataclasses.fields(robot)}
 
 
@@ -309,3 +357,57 @@ def check_in_frame(robot: CableRobot, p: Any, field: str, what: str) -> None:
             fix=f"move {what} inside it",
             field=field,
         )
+
+
+def motor_speed(rho: Any, u_dot_v: Any) -> jax.Array:
+    r"""Motor speed ``omega = l'/rho = -(u . v)/rho`` [rad/s] (eqs. 6, 12; ``u`` towards the
+    anchor): positive while the cable pays out, the direction of positive torque (eq. 5)."""
+    return -u_dot_v / rho
+
+
+def speed_torque_bounds(
+    c_min: Any, c_max: Any, omega_0: Any, p_max: Any, omega: Any
+) -> tuple[jax.Array, jax.Array]:
+    r"""The torque bounds ``(c_min_eff, c_max_eff)`` of a motor turning at ``omega`` [rad/s]
+    (elementwise; docs/conventions.md, "Motor speed and power limits").
+
+    Torque-speed line: the torque in the direction of motion (motoring, ``c omega > 0``) falls
+    linearly from the stall torque at rest to zero at the no-load speed ``omega_0``; the
+    braking (regenerating) bound is unchanged by it:
+
+    .. math::
+        c_{\max}^{\rm eff} = \min(c_{\max},\ c_{\max}^+ s(\omega^+)),\quad
+        c_{\min}^{\rm eff} = \max(c_{\min},\ c_{\min}^- s(\omega^-)),\quad
+        s(w) = \max(0, 1 - w/\omega_0),
+
+    with ``x^+ = max(x, 0)``, ``x^- = min(x, 0)`` for the torques and ``omega^+ = max(omega, 0)``,
+    ``omega^- = max(-omega, 0)``. Power: ``|c| <= p_max/|omega|`` on both sides
+    (``c_max_eff <= p_max/|omega|``, ``c_min_eff >= -p_max/|omega|``). The bounds only ever
+    tighten and never cross zero: with ``c_min <= 0 <= c_max``,
+    ``c_min_eff <= 0 <= c_max_eff``. ``omega_0 = +inf`` and ``p_max = +inf`` leave the bounds
+    bit-identical (and their derivatives finite)."""
+    c_min, c_max, omega_0, p_max, omega = (
+        jnp.asarray(x) for x in (c_min, c_max, omega_0, p_max, omega)
+    )
+    zero = jnp.zeros_like(omega)
+    speed_on = jnp.isfinite(omega_0)
+    w0 = jnp.where(speed_on, omega_0, 1.0)
+    s_pos = jnp.where(speed_on, jnp.maximum(1.0 - jnp.maximum(omega, zero) / w0, 0.0), 1.0)
+    s_neg = jnp.where(speed_on, jnp.maximum(1.0 - jnp.maximum(-omega, zero) / w0, 0.0), 1.0)
+    hi = jnp.minimum(c_max, jnp.maximum(c_max, 0.0) * s_pos)
+    lo = jnp.maximum(c_min, jnp.minimum(c_min, 0.0) * s_neg)
+    # Power: |c| <= p_max / |omega| (guarded: no division by 0, and no inf * 0 in derivatives).
+    speed = jnp.abs(omega)
+    power_on = jnp.isfinite(p_max) & (speed > 0)
+    cap = jnp.where(
+        power_on, jnp.where(jnp.isfinite(p_max), p_max, 1.0) / jnp.where(power_on, speed, 1.0), 0.0
+    )
+    hi = jnp.where(power_on, jnp.minimum(hi, cap), hi)
+    lo = jnp.where(power_on, jnp.maximum(lo, -cap), lo)
+    return lo, hi
+
+
+def torque_bounds(robot: CableRobot, omega: Any) -> tuple[jax.Array, jax.Array]:
+    r"""``(c_min_eff, c_max_eff)`` ``(m,)`` of the robot's motors at speeds ``omega`` ``(m,)``
+    (:func:`speed_torque_bounds`); ``(c_min, c_max)`` exactly when the limits are off."""
+    return speed_torque_bounds(robot.c_min, robot.c_max, robot.omega_0, robot.p_max, omega)

@@ -9,7 +9,8 @@ Two strategies give the total force ``f = S tau + m g`` (weight included) to app
 * :func:`connect_lp`: the LP of eq. 18, our reading (``shared/PAPER-NOTES.md``): maximise the
   braking force ``-f'_y`` subject to ``f'_x >= 0``, ``f'_z = 0``, tension bounds, the broken
   cable at zero and the torque rows of eq. 17 (``c = c0 + C tau`` at the current ``r``, ``v``,
-  with ``r'' = f/m``) within ``[c_min, c_max]``. With three live cables ``tau`` is an affine
+  with ``r'' = f/m``) within ``[c_min, c_max]`` (the bounds at the motors' speeds when the
+  motor speed and power limits are on). With three live cables ``tau`` is an affine
   function of ``(p, q) = (f'_x, f'_y)``, so it is a 2-D LP over 13 half-planes, solved exactly by
   vertex enumeration (every pair of rows; fixed shape). Regulariser: ties in ``-f'_y`` are broken
   towards the smallest ``f'_x`` (objective ``-f'_y - 1e-6 f'_x``): the least push towards the SP
@@ -35,7 +36,7 @@ import jax.numpy as jnp
 
 from jaxcable.errors import InputError
 from jaxcable.limits.api import limits_kernel
-from jaxcable.model.robot import CableRobot
+from jaxcable.model.robot import CableRobot, motor_speed, speed_torque_bounds
 from jaxcable.model.vectors import cross3, mdot, solve3
 
 __all__ = ["Connect", "moving_frame", "connect_lp", "connect_iterative", "live_indices"]
@@ -96,10 +97,14 @@ def _live_data(robot: CableRobot, r, v, broken):
     u = vec / length[:, None]  # (3 live, 3): rows u_l (eq. 1)
     par = {
         f: getattr(robot, f)[idx]
-        for f in ("tau_min", "tau_max", "rho", "jm", "b", "c_min", "c_max")
+        for f in ("tau_min", "tau_max", "rho", "jm", "b", "c_min", "c_max", "omega_0", "p_max")
     }
     k = par["jm"] / par["rho"]
     uv = u @ v
+    # The torque bounds at the motors' speeds (the static bounds when the limits are off).
+    par["c_min"], par["c_max"] = speed_torque_bounds(
+        par["c_min"], par["c_max"], par["omega_0"], par["p_max"], motor_speed(par["rho"], uv)
+    )
     udot_v = -(mdot(v, v) - uv * uv) / length  # u'.v (eq. 13)
     kappa = k * udot_v + par["b"] / par["rho"] * uv  # c = -k u.r'' - kappa - rho tau (eq. 7)
     return idx, u, par, k, kappa

@@ -138,9 +138,10 @@ METRICS: tuple[Metric, ...] = (
         "strategy",
         "final",
         """In the connecting path or the
-       line: a torque saturated, a tension shortfall, a plant tension out of bounds (slack and
-       re-tightening peaks included), a step with no admissible acceleration, or a
-       connecting-path step whose constraints could not be met (beyond limit_tol).""",
+       line: a torque saturated (static or speed-dependent bounds), a tension shortfall, a
+       plant tension out of bounds (slack and re-tightening peaks included), a step with no
+       admissible acceleration, or a connecting-path step whose constraints could not be met
+       (beyond limit_tol).""",
     ),
     _m(
         "first_violation_phase",
@@ -246,6 +247,18 @@ METRICS: tuple[Metric, ...] = (
         """Control steps in which a
        live motor's torque demand exceeded [c_min, c_max] by more than limit_tol times the
        range (the command is clipped to the limit).""",
+        phased=True,
+    ),
+    _m(
+        "speed_saturated_steps",
+        "int",
+        "1",
+        "strategy",
+        "sum",
+        """Control steps in which a
+       live motor's torque demand exceeded its speed-dependent bounds (the torque-speed line
+       and power limit at the estimated motor speed; [c_min, c_max] when omega_0 and p_max are
+       inf) by more than limit_tol times c_max - c_min (the command is clipped to them).""",
         phased=True,
     ),
     _m(

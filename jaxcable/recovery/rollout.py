@@ -45,7 +45,8 @@ Every phase yields a commanded acceleration ``a`` (eq. 24: the line's accelerati
 in the absolute frame); tensions from the distribution above, and motor torques from eq. 7 with
 ``l'' = -u . a' - u' . v``, where ``a' = (S tau)/m + g`` is the acceleration the tensions
 actually give. Commands are clipped to their limits before they reach the plant (tensions to
-``[tau_min, tau_max]``, torques to ``[c_min, c_max]``), and every clip after the failure is
+``[tau_min, tau_max]``, torques to ``[c_min, c_max]``, or to the bounds at the motors' speeds
+with the optional motor speed and power limits), and every clip after the failure is
 counted and sized in the summary: the tension clip by the force it fails to give
 (``tension_shortfall_N``), the torque clip by the unclipped demand (``max_torque_demand_Nm``,
 ``torque_excess_Nm``).
@@ -67,7 +68,7 @@ import jax.numpy as jnp
 from jaxcable.batching import default_block, masked_map
 from jaxcable.limits.api import limits_kernel
 from jaxcable.model.kinematics import direct_kinematics, unit_vectors
-from jaxcable.model.robot import CableRobot
+from jaxcable.model.robot import CableRobot, motor_speed, torque_bounds
 from jaxcable.model.vectors import (
     matvec,
     mdot,
@@ -222,6 +223,9 @@ class Command(NamedTuple):
     short_sq: jax.Array  # its square [N^2] (smooth)
     demand: jax.Array  # (m,) unclipped torques [N m]
     beyond: jax.Array  # (m,) demand beyond [c_min, c_max] (negative inside) [N m]
+    # (m,) demand beyond the speed-dependent bounds at the estimated motor speeds (negative
+    # inside; equal to ``beyond`` when the motor speed and power limits are off) [N m]
+    beyond_speed: jax.Array
     live_motor: jax.Array  # (m,) bool: a live, coupled motor the controller drives
 
 
@@ -457,7 +461,10 @@ def command(ctx: StepContext, case, s: Sensed, tr: Transition, a_along, cn: Conn
     r"""Stage 5 (one sample): the phase's commanded acceleration (eq. 24 on the line), the
     tensions closest to the middle of their bounds that give it (clipped to the bounds), and
     the motor torques of eq. 7 for the acceleration the clipped tensions give (clipped to
-    ``[c_min, c_max]``). Every clip is returned with its size."""
+    the torque bounds at the estimated motor speeds ``-(u . v)/rho``,
+    :func:`~jaxcable.model.robot.torque_bounds`: ``[c_min, c_max]`` when the motor speed and
+    power limits are off). Every clip is returned with its size: ``beyond`` against the static
+    bounds, ``beyond_speed`` against the speed-dependent ones."""
     robot, settings, t = ctx.robot, ctx.settings, ctx.t
     m = robot.n_cables
     dtype = robot.anchors.dtype
@@ -492,8 +499,12 @@ def command(ctx: StepContext, case, s: Sensed, tr: Transition, a_along, cn: Conn
     demand = _torques(robot, r_est, v_est, a_ach, tau_cmd)
     live_motor = alive_c * alive_p > 0
     beyond = jnp.maximum(robot.c_min - demand, demand - robot.c_max)
-    c = jnp.clip(demand, robot.c_min, robot.c_max) * alive_c * alive_p
-    return Command(a, c, alive_p, clipped, shortfall, short_sq, demand, beyond, live_motor)
+    c_lo, c_hi = torque_bounds(robot, motor_speed(robot.rho, matvec(u_est, v_est)))
+    beyond_speed = jnp.maximum(c_lo - demand, demand - c_hi)
+    c = jnp.clip(demand, c_lo, c_hi) * alive_c * alive_p
+    return Command(
+        a, c, alive_p, clipped, shortfall, short_sq, demand, beyond, beyond_speed, live_motor
+    )
 
 
 def plant_substeps(ctx: StepContext, cases, l0, carry: Carry, cmd: Command) -> PlantOut:
@@ -586,6 +597,7 @@ def observe(
         "final_speed_m_s": (speed, tr.to_hold),
         "recovery_time_s": (ctx.t + dt, (err < REACHED_POS) & (speed < REACHED_SPEED)),
         "torque_saturated_steps": rany(motor & (cmd.beyond > tol_c)),
+        "speed_saturated_steps": rany(motor & (cmd.beyond_speed > tol_c)),
         "torque_excess_Nm": rmax(excess),
         "max_torque_demand_Nm": rmax(jnp.where(motor, jnp.abs(cmd.demand), 0.0)),
         "tension_clipped_steps": cmd.clipped,
@@ -640,6 +652,7 @@ def finalize(case, settings: Settings, last: Carry) -> Summary:
     def phase_violated(i):
         return (
             (acc["torque_saturated_steps"][i] > 0)
+            | (acc["speed_saturated_steps"][i] > 0)
             | (acc["tension_shortfall_steps"][i] > 0)
             | (acc["plant_tension_violations"][i] > 0)
         )

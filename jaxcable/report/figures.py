@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from jaxcable.errors import ConfigError
 from jaxcable.io.case_file import load_case
 from jaxcable.io.robot_file import load_robot
-from jaxcable.io.store import open_study, open_sweep, run_study, run_sweep
+from jaxcable.io.store import open_study, open_sweep
 from jaxcable.io.study_file import load_study
 from jaxcable.io.sweep_file import load_sweep
 from jaxcable.limits.workspace import slice_mask
@@ -27,6 +27,7 @@ from jaxcable.recovery.dataset import summary_dict, trajectory_dataset
 from jaxcable.recovery.rollout import line_rollout, simulate
 from jaxcable.recovery.types import Settings
 from jaxcable.report import comparison, plots
+from jaxcable.runs import run_study, run_sweep
 from jaxcable.studies.engine import compute as compute_study
 from jaxcable.studies.spec import StudySpec
 from jaxcable.studies.states import FailureStates

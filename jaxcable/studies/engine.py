@@ -182,7 +182,7 @@ def iter_study_chunks(
 
 def compute(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES, *, devices=None):
     r"""Roll out a whole study in memory; returns the labelled :class:`xarray.Dataset` (the
-    layout of a store written by :func:`jaxcable.io.store.run_study`)."""
+    layout of a store written by :func:`jaxcable.runs.run_study`)."""
     layout = study_layout(spec, chunk_states)
     arrays = layout.empty()
     for _, region, values in iter_study_chunks(spec, layout.plan, devices=devices):

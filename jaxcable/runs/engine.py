@@ -1,0 +1,239 @@
+r"""Running a chunked result into its store: planning the chunks left, dispatching them,
+resuming, repairing, progress, and where the chunks run.
+
+:func:`run_chunks` is the one driver of sweeps, failure studies and anything else laid out as
+a :class:`~jaxcable.chunks.ResultLayout`: it checks the output before any work, holds the
+store's run lock (a second run on a store in use is refused at once:
+:class:`~jaxcable.io.store.StoreInUse`), creates or resumes the store
+(:func:`~jaxcable.io.store.prepare_store`: a chunk recorded as done whose data is missing is
+computed again), and runs the chunks left
+
+* **here** (the default): in this process, the next chunk dispatched to the devices before the
+  current one is written (the source's own pipelining);
+* **on a Dask cluster** (``scheduler=`` a running scheduler's address, ``workers=N`` a local
+  cluster of N processes, or ``client=``): one task per chunk, which computes the chunk on the
+  worker and writes its region into the one store, then records it done; the client waits and
+  shows progress. A worker lost mid-chunk loses nothing: Dask runs the task again elsewhere
+  (the write is idempotent) and the resume record only says "done" after the data is there;
+* **as one shard of a job array** (``shard=(K, N)``, 0 <= K < N): the chunks ``k`` with
+  ``k % N == K``, in processes that share the store without talking to each other (each holds
+  its shard's lock; the run lock is shared between shards and exclusive otherwise). Whichever
+  shard finds every chunk done consolidates the store; a killed shard is rerun as it was.
+
+The chunk ``source`` is an object with ``iter_chunks(layout, todo)`` yielding
+``(k, region, {variable: array})`` (and picklable, for Dask): :class:`StudyChunks`,
+:class:`SweepChunks`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import time
+from pathlib import Path
+
+from jaxcable.chunks import ResultLayout
+from jaxcable.errors import InputError
+from jaxcable.io.store import (
+    StoreReport,
+    check_output,
+    finish_store,
+    prepare_store,
+    remove_lock_files,
+    store_lock,
+    write_chunk,
+)
+from jaxcable.runs.progress import Progress, as_progress
+
+__all__ = ["run_chunks", "parse_shard", "DaskTarget"]
+
+
+@dataclasses.dataclass(frozen=True)
+class DaskTarget:
+    r"""Where Dask tasks go: a running scheduler's ``address``, or a local cluster of
+    ``workers`` processes (one thread each) started for the run and closed after it."""
+
+    address: str | None = None
+    workers: int | None = None
+
+    def __post_init__(self):
+        if (self.address is None) == (self.workers is None):
+            raise InputError("dask: give a scheduler address or a number of workers, not both")
+        if self.workers is not None and (
+            isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1
+        ):
+            raise InputError(
+                f"workers: expected a positive number of processes, got {self.workers!r}",
+                field="workers",
+            )
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    r"""``"K/N"`` (0 <= K < N) as ``(K, N)``; a bad value is one clear error."""
+    try:
+        k, n = (int(x) for x in str(text).split("/"))
+    except ValueError:
+        k = n = -1
+    if not (n >= 1 and 0 <= k < n):
+        raise InputError(
+            f"shard: expected K/N with 0 <= K < N (e.g. 0/4 for the first of 4), got {text!r}",
+            field="shard",
+        )
+    return k, n
+
+
+#: The client's JAX settings that a Dask worker takes before it computes (float64, and the
+#: persistent compilation cache, so that the workers of one host compile each program once).
+_JAX_SETTINGS = (
+    "jax_enable_x64",
+    "jax_compilation_cache_dir",
+    "jax_persistent_cache_min_compile_time_secs",
+)
+
+
+def _jax_settings() -> dict:
+    import jax
+
+    return {name: getattr(jax.config, name) for name in _JAX_SETTINGS}
+
+
+def _dask_chunk(source, path: str, layout: ResultLayout, k: int, settings: dict) -> int:
+    """One Dask task: compute chunk ``k`` on the worker, write it, record it done."""
+    import jax
+
+    for name, value in settings.items():
+        if value is not None and getattr(jax.config, name) != value:
+            jax.config.update(name, value)
+    for kk, region, values in source.iter_chunks(layout, [k]):
+        write_chunk(path, layout, kk, region, values)
+    return k
+
+
+@contextlib.contextmanager
+def _dask_client(target: DaskTarget | None, client):
+    if client is not None:
+        yield client
+        return
+    from distributed import Client, LocalCluster
+
+    if target.address is not None:
+        with Client(target.address) as c:
+            yield c
+        return
+    with (
+        LocalCluster(
+            n_workers=target.workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+        ) as cluster,
+        Client(cluster) as c,
+    ):
+        yield c
+
+
+def _run_dask(source, path, layout, todo, progress: Progress, target, client) -> int:
+    from distributed import as_completed
+
+    settings = _jax_settings()
+    plan = layout.plan
+    with _dask_client(target, client) as c:
+        src = c.scatter(source, broadcast=True)
+        tag = layout.fingerprint[:12]
+        futures = [
+            c.submit(_dask_chunk, src, str(path), layout, k, settings, key=f"jaxcable-{tag}-{k}")
+            for k in todo
+        ]
+        done = 0
+        try:
+            for fut in as_completed(futures):
+                k = fut.result()  # a task that failed for good raises here
+                done += 1
+                progress.update(plan.items(k))
+        finally:
+            for fut in futures:
+                fut.cancel()
+    return done
+
+
+def run_chunks(
+    layout: ResultLayout,
+    path: str | Path,
+    source,
+    *,
+    what: str,
+    overwrite: bool = False,
+    progress=True,
+    unit: str = "item",
+    desc: str | None = None,
+    dask: DaskTarget | None = None,
+    client=None,
+    shard: tuple[int, int] | None = None,
+) -> StoreReport:
+    r"""Compute the chunked result ``layout`` from ``source`` into the store ``path`` (see the
+    module docstring), resuming a store of the same result.
+
+    Args:
+        layout: what the result holds (a store of another fingerprint is refused).
+        path: the store directory (created, with its parents).
+        source: ``iter_chunks(layout, todo)`` yields ``(k, region, {variable: array})``.
+        what: the result kind in messages and attribute names (``"sweep"``, ``"study"``).
+        overwrite: replace a jaxcable store of another result (never another file or folder).
+        progress: ``True`` (a bar on stderr), ``False``, a callable ``fn(done, total)`` or a
+            :class:`~jaxcable.runs.progress.Progress`.
+        unit, desc: the progress unit and label.
+        dask: run the chunks on a Dask cluster (:class:`DaskTarget`); or ``client``: an
+            existing ``distributed.Client``.
+        shard: ``(K, N)``: only the chunks ``k % N == K`` (a job array without Dask).
+
+    Raises:
+        StoreError: ``path`` holds something else, cannot be written, or is in use by another
+            run (:class:`~jaxcable.io.store.StoreInUse`), before any work.
+    """
+    path = Path(path)
+    t0 = time.perf_counter()
+    if shard is not None and overwrite:
+        raise InputError("shard: overwrite would erase the other shards' work; drop it")
+    meter = as_progress(progress)
+    # Before any lock file: a file or a foreign folder at ``path`` is refused untouched.
+    check_output(path, overwrite=overwrite, expect=layout.format)
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(store_lock(path, "run", shared=shard is not None))
+        if shard is not None:
+            stack.enter_context(store_lock(path, f"shard-{shard[0]}-of-{shard[1]}"))
+        with store_lock(path, "init", wait=True):
+            opened = prepare_store(layout, path, what=what, overwrite=overwrite)
+        layout, plan = opened.layout, opened.layout.plan
+        todo = [k for k in opened.todo if shard is None or k % shard[1] == shard[0]]
+        left = sum(plan.items(k) for k in opened.todo)
+        mine = sum(plan.items(k) for k in todo)
+        label = desc or layout.attrs.get(f"{what}_name", what)
+        if shard is None:
+            meter.start(plan.n_items, plan.n_items - left, unit, label)
+        else:  # a shard counts its own chunks
+            meter.start(mine, 0, unit, f"{label} [shard {shard[0]}/{shard[1]}]")
+        computed = 0
+        try:
+            if not todo:
+                pass
+            elif dask is not None or client is not None:
+                computed = _run_dask(source, path, layout, todo, meter, dask, client)
+            else:
+                for k, region, values in source.iter_chunks(layout, todo):
+                    write_chunk(path, layout, k, region, values)
+                    computed += 1
+                    meter.update(plan.items(k))
+        finally:
+            meter.close()
+        with store_lock(path, "init", wait=True):
+            if finish_store(path):
+                remove_lock_files(path)
+    return StoreReport(
+        path=str(path),
+        n_chunks=plan.n_chunks,
+        computed=computed,
+        skipped=opened.skipped,
+        items=sum(plan.items(k) for k in todo),
+        seconds=time.perf_counter() - t0,
+        repaired=opened.repaired,
+    )

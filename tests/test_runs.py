@@ -1,0 +1,240 @@
+"""The run layer (issue 16): one driver for every chunked result, here, on a Dask cluster of
+worker processes, and as the shards of a job array; faults kill real processes (SIGKILL).
+
+A tiny study keeps it fast: 12 failure states of the small study, one planning variant, two
+states per chunk (6 chunks). Every process shares one persistent compilation cache (a
+temporary folder), so each program compiles once for the whole test module."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+import xarray as xr
+
+from jaxcable.errors import InputError
+from jaxcable.io.store import StoreInUse, chunks_done, open_study, store_lock
+from jaxcable.io.study_file import load_study
+from jaxcable.runs import CallbackProgress, parse_shard, run_study
+
+ROOT = Path(__file__).resolve().parent.parent
+SMALL = ROOT / "sweeps" / "failure_study_small.toml"
+OVERRIDES = ["states.count=12", 'planning.variants=["actuator"]', "simulation.duration=1.0"]
+CHUNK = 2
+
+distributed = pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("xla-cache")
+    old = (
+        jax.config.jax_compilation_cache_dir,
+        jax.config.jax_persistent_cache_min_compile_time_secs,
+    )
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    yield folder
+    jax.config.update("jax_compilation_cache_dir", old[0])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", old[1])
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_study(SMALL, OVERRIDES).spec
+
+
+@pytest.fixture(scope="module")
+def reference(spec, cache, tmp_path_factory):
+    path = tmp_path_factory.mktemp("ref") / "ref.zarr"
+    rep = run_study(spec, path, chunk_states=CHUNK, progress=False)
+    assert rep.computed == rep.n_chunks == 6
+    return path
+
+
+def _assert_same_store(a: Path, b: Path):
+    da, db = open_study(a).load(), open_study(b).load()
+    assert set(da.data_vars) == set(db.data_vars)
+    for name in da.data_vars:
+        np.testing.assert_array_equal(da[name].values, db[name].values, err_msg=name)
+    for name in da.coords:
+        np.testing.assert_array_equal(da[name].values, db[name].values, err_msg=name)
+    assert da.attrs == db.attrs
+
+
+def test_progress_is_one_protocol(spec, reference, tmp_path):
+    seen = []
+    run_study(
+        spec,
+        tmp_path / "p.zarr",
+        chunk_states=CHUNK,
+        progress=CallbackProgress(lambda done, total: seen.append((done, total))),
+    )
+    assert seen[0] == (0, 12) and seen[-1] == (12, 12) and len(seen) == 7
+    seen.clear()
+    run_study(spec, tmp_path / "p.zarr", chunk_states=CHUNK, progress=lambda d, t: seen.append(d))
+    assert seen == [12]  # resumed: nothing left
+    _assert_same_store(reference, tmp_path / "p.zarr")
+
+
+def test_a_second_run_on_a_store_in_use_is_refused(spec, reference, tmp_path):
+    path = tmp_path / "busy.zarr"
+    with store_lock(path, "run"):  # another run holds the store
+        with pytest.raises(StoreInUse, match="in use by another run"):
+            run_study(spec, path, chunk_states=CHUNK, progress=False)
+    # Through the CLI: one line, exit code 2, nothing computed.
+    with store_lock(path, "run"):
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "jaxcable.cli",
+                "study",
+                str(SMALL),
+                "--out",
+                str(path),
+                *[a for o in OVERRIDES for a in ("--set", o)],
+                "--chunk-states",
+                str(CHUNK),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    assert proc.returncode == 2, proc.stderr
+    lines = [x for x in proc.stderr.splitlines() if x.startswith("jaxcable: error")]
+    assert len(lines) == 1 and "in use by another run" in lines[0], proc.stderr
+    # A lock released (the other run ended or died) leaves nothing stale behind.
+    run_study(spec, path, chunk_states=CHUNK, progress=False)
+    _assert_same_store(reference, path)
+
+
+def test_shard_argument():
+    assert parse_shard("0/4") == (0, 4) and parse_shard("3/4") == (3, 4)
+    for bad in ("4/4", "-1/2", "1", "a/b", "1/0"):
+        with pytest.raises(InputError, match="shard: expected K/N"):
+            parse_shard(bad)
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_equals_the_plain_run_and_survives_a_killed_worker(
+    spec, reference, cache, tmp_path
+):
+    from distributed import Client, LocalCluster
+
+    with (
+        LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        rep = run_study(
+            spec, tmp_path / "d.zarr", chunk_states=CHUNK, progress=False, client=client
+        )
+        assert rep.computed == 6
+        _assert_same_store(reference, tmp_path / "d.zarr")
+
+        # A worker killed (SIGKILL) while it computes a chunk: the chunk runs again elsewhere.
+        pids = client.run(os.getpid)
+        out = tmp_path / "k.zarr"
+        result = {}
+        runner = threading.Thread(
+            target=lambda: result.update(
+                rep=run_study(spec, out, chunk_states=CHUNK, progress=False, client=client)
+            )
+        )
+        runner.start()
+        killed = None
+        deadline = time.monotonic() + 120
+        while killed is None and time.monotonic() < deadline:
+            busy = [w for w, keys in client.processing().items() if keys]
+            if busy and (out / "zarr.json").is_file() and chunks_done(out).sum() >= 1:
+                killed = pids[busy[0]]
+                os.kill(killed, signal.SIGKILL)
+            time.sleep(0.05)
+        runner.join(timeout=300)
+        assert killed is not None, "no chunk was running to be killed"
+        assert not runner.is_alive() and result["rep"].computed == 6
+        _assert_same_store(reference, out)
+
+
+@pytest.mark.slow
+def test_workers_flag_through_the_cli(reference, cache, tmp_path):
+    out = tmp_path / "w.zarr"
+    env = {**os.environ, "JAXCABLE_CACHE_DIR": str(cache)}
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "jaxcable.cli",
+            "study",
+            str(SMALL),
+            "--out",
+            str(out),
+            *[a for o in OVERRIDES for a in ("--set", o)],
+            "--chunk-states",
+            str(CHUNK),
+            "--workers",
+            "2",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stderr
+    _assert_same_store(reference, out)
+
+
+def _shard(out, k, n, cache):
+    env = {**os.environ, "JAXCABLE_CACHE_DIR": str(cache)}
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "jaxcable.cli",
+            "study",
+            str(SMALL),
+            "--out",
+            str(out),
+            *[a for o in OVERRIDES for a in ("--set", o)],
+            "--chunk-states",
+            str(CHUNK),
+            "--shard",
+            f"{k}/{n}",
+            "--no-progress",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+
+
+@pytest.mark.slow
+def test_two_shards_one_killed_and_rerun_give_the_same_store(reference, cache, tmp_path):
+    out = tmp_path / "s.zarr"
+    first, second = _shard(out, 0, 2, cache), _shard(out, 1, 2, cache)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:  # kill shard 1 once it has written a chunk of its own
+        if (out / "zarr.json").is_file() and chunks_done(out)[1::2].sum() >= 1:
+            break
+        time.sleep(0.05)
+    second.send_signal(signal.SIGKILL)
+    second.wait(timeout=60)
+    assert first.wait(timeout=300) == 0, first.stderr.read()
+    done = chunks_done(out)
+    assert done[0::2].all() and not done.all()  # shard 0 finished; shard 1 did not
+    rerun = _shard(out, 1, 2, cache)
+    assert rerun.wait(timeout=300) == 0, rerun.stderr.read()
+    assert chunks_done(out).all()
+    _assert_same_store(reference, out)
+    raw = xr.open_zarr(out)  # consolidated by whichever shard finished last
+    assert list(raw.planning.values) == ["actuator"]
