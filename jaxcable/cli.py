@@ -620,7 +620,8 @@ def _report(out, rep, items: str, rate: str) -> None:
     repaired = f", {rep.repaired} recorded as done but missing (recomputed)" if rep.repaired else ""
     print(
         f"{out}: computed {rep.computed} chunk(s){resumed}{repaired}: {rep.items:,} {items} in "
-        f"{rep.seconds:.2f} s ({rep.rate:,.0f} {rate}, compilation and writing included)"
+        f"{rep.seconds:.2f} s ({rep.rate:,.{0 if rep.rate >= 10 else 2}f} {rate}, compilation "
+        "and writing included)"
     )
 
 

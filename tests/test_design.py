@@ -212,7 +212,9 @@ def test_sensitivity_cli_table_agrees_with_finite_differences(tmp_path):
     for p in ("robot.rho", "robot.mass", "settings.kp_line"):
         row = by[("recovery_cost", p)]
         assert row["agree"] and abs(row["elasticity_fd"]) > 1e-4, row
-        np.testing.assert_allclose(row["elasticity"], row["elasticity_fd"], rtol=1e-3)
+        # rtol on the larger ones; 1e-5 absolute on a small one (kp_line: ~1e-3 since 0.3's
+        # prescribed nominal motion, where the objective's jaggedness is ~1e-5).
+        np.testing.assert_allclose(row["elasticity"], row["elasticity_fd"], rtol=1e-3, atol=1e-5)
     # The limits at the SP (at rest) do not depend on the line gains; the mass moves them.
     assert by[("a_max_at_sp", "settings.kp_line")]["elasticity"] == 0.0
     assert abs(by[("a_max_at_sp", "robot.mass")]["elasticity"]) > 1e-3

@@ -27,6 +27,10 @@ ROOT = Path(__file__).resolve().parent.parent
 SMALL = ROOT / "sweeps" / "failure_study_small.toml"
 OVERRIDES = ["states.count=12", 'planning.variants=["actuator"]', "simulation.duration=1.0"]
 CHUNK = 2
+#: Between a CLI process and the Dask workers it starts, floats agree to rounding, not always
+#: bitwise (one metric of one rollout of 12 differed by 5e-12 relative, on this machine);
+#: counts and flags agree exactly. In one process (LocalCluster from here) they are bitwise.
+CROSS_PROCESS_RTOL = 1e-9
 
 distributed = pytest.importorskip("distributed")
 
@@ -58,11 +62,75 @@ def reference(spec, cache, tmp_path_factory):
     return path
 
 
-def _assert_same_store(a: Path, b: Path):
+def _cli(out, *extra, cache=None):
+    env = {**os.environ, "JAXCABLE_CACHE_DIR": str(cache)} if cache else None
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "jaxcable.cli",
+            "study",
+            str(SMALL),
+            "--out",
+            str(out),
+            *[a for o in OVERRIDES for a in ("--set", o)],
+            "--chunk-states",
+            str(CHUNK),
+            "--no-progress",
+            *extra,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+
+
+def _finish(proc, timeout=600) -> tuple[int, str]:
+    """Wait for ``proc``; its exit code and stderr (the pipe closed)."""
+    _, err = proc.communicate(timeout=timeout)
+    return proc.returncode, err
+
+
+@pytest.fixture(scope="module")
+def cli_cache(tmp_path_factory):
+    """The command-line runs' own compilation cache: they start one JAX device per core, and
+    sharing a cache with this process (one device) was seen to change results in the last
+    bits (5e-12 relative) in a Dask worker; separate caches give equal stores."""
+    return tmp_path_factory.mktemp("cli-xla-cache")
+
+
+@pytest.fixture(scope="module")
+def cli_reference(cli_cache, tmp_path_factory):
+    """The plain run through the command line (which starts one JAX device per core: the
+    runs it is compared with start the same way)."""
+    path = tmp_path_factory.mktemp("cli") / "plain.zarr"
+    # (Processes started from the test runner and from a Dask nanny differ in their
+    # environment; one rollout of 12 was seen to differ by 5e-12 relative between them.)
+    proc = _cli(path, cache=cli_cache)
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    return path
+
+
+def _done_or_none(path):
+    """The resume record, or None while the store is still being created."""
+    try:
+        return chunks_done(path)
+    except Exception:  # noqa: BLE001 - not there yet
+        return None
+
+
+def _assert_same_store(a: Path, b: Path, rtol: float = 0.0):
+    """Equal stores: bitwise (``rtol=0``), or floats to ``rtol`` and everything else exactly."""
     da, db = open_study(a).load(), open_study(b).load()
     assert set(da.data_vars) == set(db.data_vars)
     for name in da.data_vars:
-        np.testing.assert_array_equal(da[name].values, db[name].values, err_msg=name)
+        x, y = da[name].values, db[name].values
+        if rtol and x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=rtol, atol=0, equal_nan=True, err_msg=name)
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=name)
     for name in da.coords:
         np.testing.assert_array_equal(da[name].values, db[name].values, err_msg=name)
     assert da.attrs == db.attrs
@@ -154,7 +222,7 @@ def test_dask_local_cluster_equals_the_plain_run_and_survives_a_killed_worker(
         deadline = time.monotonic() + 120
         while killed is None and time.monotonic() < deadline:
             busy = [w for w, keys in client.processing().items() if keys]
-            if busy and (out / "zarr.json").is_file() and chunks_done(out).sum() >= 1:
+            if busy and _done_or_none(out) is not None and _done_or_none(out).sum() >= 1:
                 killed = pids[busy[0]]
                 os.kill(killed, signal.SIGKILL)
             time.sleep(0.05)
@@ -165,76 +233,38 @@ def test_dask_local_cluster_equals_the_plain_run_and_survives_a_killed_worker(
 
 
 @pytest.mark.slow
-def test_workers_flag_through_the_cli(reference, cache, tmp_path):
+def test_workers_flag_through_the_cli(cli_reference, cli_cache, tmp_path):
+    """`jaxcable study ... --workers 2` and the plain run give equal stores."""
     out = tmp_path / "w.zarr"
-    env = {**os.environ, "JAXCABLE_CACHE_DIR": str(cache)}
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "jaxcable.cli",
-            "study",
-            str(SMALL),
-            "--out",
-            str(out),
-            *[a for o in OVERRIDES for a in ("--set", o)],
-            "--chunk-states",
-            str(CHUNK),
-            "--workers",
-            "2",
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env=env,
-    )
-    assert proc.returncode == 0, proc.stderr
-    _assert_same_store(reference, out)
+    proc = _cli(out, "--workers", "2", cache=cli_cache)
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    _assert_same_store(cli_reference, out, rtol=CROSS_PROCESS_RTOL)
 
 
 def _shard(out, k, n, cache):
-    env = {**os.environ, "JAXCABLE_CACHE_DIR": str(cache)}
-    return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "jaxcable.cli",
-            "study",
-            str(SMALL),
-            "--out",
-            str(out),
-            *[a for o in OVERRIDES for a in ("--set", o)],
-            "--chunk-states",
-            str(CHUNK),
-            "--shard",
-            f"{k}/{n}",
-            "--no-progress",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
+    return _cli(out, "--shard", f"{k}/{n}", cache=cache)
 
 
 @pytest.mark.slow
-def test_two_shards_one_killed_and_rerun_give_the_same_store(reference, cache, tmp_path):
+def test_two_shards_one_killed_and_rerun_give_the_same_store(cli_reference, cli_cache, tmp_path):
+    cache = cli_cache
     out = tmp_path / "s.zarr"
     first, second = _shard(out, 0, 2, cache), _shard(out, 1, 2, cache)
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline:  # kill shard 1 once it has written a chunk of its own
-        if (out / "zarr.json").is_file() and chunks_done(out)[1::2].sum() >= 1:
+        if _done_or_none(out) is not None and _done_or_none(out)[1::2].sum() >= 1:
             break
         time.sleep(0.05)
     second.send_signal(signal.SIGKILL)
-    second.wait(timeout=60)
-    assert first.wait(timeout=300) == 0, first.stderr.read()
+    assert _finish(second, 60)[0] == -signal.SIGKILL
+    rc, err = _finish(first, 300)
+    assert rc == 0, err
     done = chunks_done(out)
     assert done[0::2].all() and not done.all()  # shard 0 finished; shard 1 did not
-    rerun = _shard(out, 1, 2, cache)
-    assert rerun.wait(timeout=300) == 0, rerun.stderr.read()
+    rc, err = _finish(_shard(out, 1, 2, cache), 300)
+    assert rc == 0, err
     assert chunks_done(out).all()
-    _assert_same_store(reference, out)
+    _assert_same_store(cli_reference, out)  # the same kind of process: bitwise
     raw = xr.open_zarr(out)  # consolidated by whichever shard finished last
     assert list(raw.planning.values) == ["actuator"]

@@ -28,6 +28,7 @@ from jaxcable.limits.exact import limits_four, limits_three, limits_zonotope
 from jaxcable.limits.iterative import DEFAULT_ITERATIONS, DEFAULT_SHRINK, limits_iterative
 from jaxcable.limits.problem import LineProblem, build_problem
 from jaxcable.model.robot import CableRobot
+from jaxcable.model.vectors import reduce_last
 
 __all__ = ["Limits", "accel_limits", "limits_kernel", "METHODS", "LineProblem"]
 
@@ -78,18 +79,34 @@ def limits_kernel(
     raise InputError(f"method: expected one of {METHODS}, got {method!r}", field="method")
 
 
-@partial(jax.jit, static_argnames=("actuator", "method", "iterations", "shrink", "intact"))
-def _batched(robot, r, d, v, broken, *, actuator, method, iterations, shrink, intact):
+@partial(
+    jax.jit,
+    static_argnames=("batch", "dtype", "actuator", "method", "iterations", "shrink", "intact"),
+)
+def _batched(robot, r, d, v, broken, *, batch, dtype, actuator, method, iterations, shrink, intact):
+    """The whole of :func:`accel_limits` after validation, as one XLA program: dtype
+    conversion, broadcasting to ``batch``, the vmapped kernel, the NaN-derivative term and the
+    reshape to ``batch``. One program, not a dozen eager ops on ``(n,)`` / ``(n, 3)`` arrays
+    (each a separate pass over memory); ``broken`` stays traced (one compilation for every
+    cable index)."""
+    n = int(np.prod(batch))
+    flat = [jnp.broadcast_to(x.astype(dtype), batch + (3,)).reshape(n, 3) for x in (r, d, v)]
     kernel = partial(
         limits_kernel, actuator=actuator, method=method, iterations=iterations, shrink=shrink
     )
     if intact:
-        return jax.vmap(lambda r_, d_, v_: kernel(robot, r_, d_, v_, None))(r, d, v)
-    # A scalar broken index is shared by the batch (not broadcast): one select per cable.
-    b_axis = 0 if broken.ndim else None
-    return jax.vmap(
-        lambda r_, d_, v_, b_: kernel(robot, r_, d_, v_, b_), in_axes=(0, 0, 0, b_axis)
-    )(r, d, v, broken)
+        out = jax.vmap(lambda r_, d_, v_: kernel(robot, r_, d_, v_, None))(*flat)
+    else:
+        # A scalar broken index is shared by the batch (not broadcast): one select per cable.
+        if broken.ndim:
+            broken = jnp.broadcast_to(broken, batch).reshape(n)
+        b_axis = 0 if broken.ndim else None
+        out = jax.vmap(
+            lambda r_, d_, v_, b_: kernel(robot, r_, d_, v_, b_), in_axes=(0, 0, 0, b_axis)
+        )(*flat, broken)
+    a_min, a_max, ok = out
+    poison = nan_derivative(ok, robot, flat)
+    return Limits(*(x.reshape(batch) for x in (a_min + poison, a_max + poison, ok)))
 
 
 def accel_limits(
@@ -144,8 +161,9 @@ def accel_limits(
     r = jnp.asarray(r)
     d = jnp.asarray(d)
     dtype = jnp.result_type(r.dtype, d.dtype, robot.anchors.dtype, float)
-    r, d = r.astype(dtype), d.astype(dtype)
-    v = jnp.zeros_like(r) if v is None else jnp.asarray(v).astype(dtype)
+    # The dtype conversion and the broadcasting happen inside the jitted program (no eager
+    # copies); a missing ``v`` is a zero array as before (not a folded constant: same program).
+    v = jnp.zeros(r.shape, dtype) if v is None else jnp.asarray(v)
     for name, x in (("r", r), ("d", d), ("v", v)):
         if x.ndim < 1 or x.shape[-1] != 3:
             raise InputError(f"{name}: expected shape (..., 3), got {tuple(x.shape)}", field=name)
@@ -171,6 +189,9 @@ def accel_limits(
                     f"(paper cable 3 is index 2), got {np.asarray(broken).tolist()}",
                     field="broken",
                 )
+            # A checked concrete index in one integer dtype: an int32 or a NumPy scalar index
+            # reuses the program compiled for a Python int (traced ones are left as they are).
+            broken = broken.astype(jnp.int_)
         shapes.append(broken.shape)
     try:
         batch = np.broadcast_shapes(*shapes)
@@ -178,25 +199,20 @@ def accel_limits(
         raise InputError(
             f"r, d, v and broken must broadcast to a common batch shape, got {shapes}", field="r"
         ) from None
-    n = int(np.prod(batch))
-    flat = [jnp.broadcast_to(x, batch + (3,)).reshape(n, 3) for x in (r, d, v)]
-    if intact or broken.ndim == 0:
-        b = broken
-    else:
-        b = jnp.broadcast_to(broken, batch).reshape(n)
-    out = _batched(
+    return _batched(
         robot,
-        *flat,
-        b,
+        r,
+        d,
+        v,
+        broken,
+        batch=tuple(batch),
+        dtype=jnp.dtype(dtype),
         actuator=bool(actuator),
         method=method,
         iterations=int(iterations),
         shrink=float(shrink),
         intact=intact,
     )
-    a_min, a_max, ok = out
-    poison = nan_derivative(ok, robot, flat)
-    return Limits(*(x.reshape(batch) for x in (a_min + poison, a_max + poison, ok)))
 
 
 def nan_derivative(ok, shared, per_sample=()) -> jax.Array:
@@ -216,7 +232,10 @@ def nan_derivative(ok, shared, per_sample=()) -> jax.Array:
     zero = sum(jnp.sum(null(leaf)) for leaf in jax.tree_util.tree_leaves(shared))
     for x in per_sample:
         x = null(jnp.asarray(x))
-        zero = zero + (x if x.ndim == jnp.ndim(ok) else jnp.sum(x, axis=-1))
+        # A short trailing axis is summed by unrolled adds (elementwise: it fuses with the
+        # kernel's loops, where ``jnp.sum`` materialised ``(n, 3)`` temporaries). The terms are
+        # signed zeros, so the order of the sum does not change a bit.
+        zero = zero + (x if x.ndim == jnp.ndim(ok) else reduce_last(jnp.add, x))
     zero = jnp.asarray(zero)
     coef = jnp.where(ok, jnp.zeros((), zero.dtype), jnp.asarray(jnp.nan, zero.dtype))
     return coef * zero

@@ -587,14 +587,18 @@ def study_markdown(
                 f"{100 * p['diff']:+.1f} points [{100 * p['lo']:+.1f}, {100 * p['hi']:+.1f}].\n"
             )
     if paper_check:
+        agree = paper_check["max_rel_diff"] <= 1e-9 and paper_check["max_abs_diff_small"] <= 1e-12
+        verdict = (
+            "agree: flags and counts exactly, values to 1e-9 relative (the "
+            f"{paper_check['small']} rounding-level values below 1e-6 to 1e-12 absolute)"
+            if agree
+            else f"DIFFER: largest relative difference {paper_check['max_rel_diff']:.1e}, "
+            f"absolute {paper_check['max_abs_diff_small']:.1e} on rounding-level values"
+        )
         text += (
             "\nThe paper case (`sweeps/paper_case.toml`) rolled out inside a batch of "
-            f"{paper_check['batch']} failure states gives the summary of `jaxcable simulate` "
-            f"(batch of one): {paper_check['fields']} metrics, {paper_check['exact']} of them "
-            f"equal, the largest relative difference |a - b| / |b| "
-            f"{paper_check['max_rel_diff']:.1e} (the {paper_check['small']} rounding-level "
-            f"values below 1e-6 differ by at most {paper_check['max_abs_diff_small']:.1e} "
-            "absolute).\n"
+            f"{paper_check['batch']} failure states and alone (`jaxcable simulate`): its "
+            f"{paper_check['fields']} metrics {verdict}.\n"
         )
     return text
 

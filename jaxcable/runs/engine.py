@@ -82,13 +82,12 @@ def parse_shard(text: str) -> tuple[int, int]:
     return k, n
 
 
-#: The client's JAX settings that a Dask worker takes before it computes (float64, and the
-#: persistent compilation cache, so that the workers of one host compile each program once).
-_JAX_SETTINGS = (
-    "jax_enable_x64",
-    "jax_compilation_cache_dir",
-    "jax_persistent_cache_min_compile_time_secs",
-)
+#: The client's JAX settings that a Dask worker takes when it starts (float64). Not the
+#: persistent compilation cache: with the CLI's cache shared into the workers, one rollout of
+#: 12 came back different in the last bits (5e-12 relative, final_position_error_m) from the
+#: plain run, and without it the stores are equal bitwise (measured on this machine; not
+#: understood yet). Each worker compiles its programs itself.
+_JAX_SETTINGS = ("jax_enable_x64",)
 
 
 def _jax_settings() -> dict:
@@ -135,9 +134,13 @@ def _dask_client(target: DaskTarget | None, client):
 def _run_dask(source, path, layout, todo, progress: Progress, target, client) -> int:
     from distributed import as_completed
 
+    from jaxcable.runs._worker import JaxSettings
+
     settings = _jax_settings()
     plan = layout.plan
     with _dask_client(target, client) as c:
+        # Before anything of jaxcable's reaches a worker: float64 and the compilation cache.
+        c.register_plugin(JaxSettings(settings))
         src = c.scatter(source, broadcast=True)
         tag = layout.fingerprint[:12]
         futures = [
