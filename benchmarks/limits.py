@@ -1,14 +1,25 @@
-r"""Benchmark of the acceleration-limit kernel :func:`jaxcable.accel_limits` against HiGHS.
+r"""Benchmark of the acceleration limits, :func:`jaxcable.accel_limits`, against HiGHS.
 
 What it measures, on the paper robot (:func:`jaxcable.paper_robot`, four cables) in float64
 with actuator dynamics (``actuator=True``), for two cases: three live cables (``broken=2``,
 the paper's cable 3 broken) and four live cables (``broken=None``, intact):
 
-* JAX compile time: the wall time of the first call on the full batch (trace, compile and
-  one run), reported apart from the steady state;
-* JAX steady state: the minimum and the median wall time over ``--repeats`` further calls on
-  all ``--n`` samples (each waited on with ``jax.block_until_ready``), reported as limit pairs
-  per second, a pair being ``(a_min, a_max)`` for one sample;
+* two JAX callables, timed in the same run, alternately (one call of each per round, so
+  that the load of a shared machine hits both alike):
+
+  - the public entry point, called as users call it: ``jaxcable.accel_limits(robot, r, d, v,
+    broken=..., actuator=True)`` with no jit of ours around it (it jits itself: validation in
+    Python, then one compiled program for conversion, broadcasting, the kernel and the
+    NaN-derivative term; a second call does not recompile);
+  - the kernel alone: :func:`jaxcable.limits_kernel` vmapped over the samples and jitted
+    once, the robot and ``broken`` passed as (traced) arguments as the entry point does;
+
+  for each, the compile time (the wall time of the first call on the full batch: trace,
+  compile and one run), reported apart, and the steady state: the minimum and the median wall
+  time over ``--repeats`` further calls on all ``--n`` samples (each waited on with
+  ``jax.block_until_ready``), reported as limit pairs per second, a pair being
+  ``(a_min, a_max)`` for one sample; the entry/kernel ratio of the min-time rates, and a check
+  that both give the same limits;
 * the same limits from two HiGHS peers on the first ``--peer-samples`` samples, one sample at
   a time: ``scipy.optimize.linprog(method="highs")`` building one model per LP
   (:func:`jaxcable.reference.limits_linprog`) and ``highspy`` with one reused, warm-started
@@ -31,6 +42,10 @@ Run from the repository root (needs the test extras: scipy and highspy)::
     .venv/bin/python benchmarks/limits.py
     .venv/bin/python benchmarks/limits.py --n 20000 --peer-samples 200 --repeats 2
     .venv/bin/python benchmarks/limits.py --json limits.json
+    .venv/bin/python benchmarks/limits.py --quick    # 10^5 samples, 200 peer samples
+
+The headline rate (``jax_pairs_per_s_*`` in the JSON, "JAX steady" in the table) is the
+public entry point's.
 """
 
 from __future__ import annotations
@@ -49,6 +64,7 @@ import jax
 import numpy as np
 
 import jaxcable as jc
+from jaxcable.limits.api import limits_kernel
 from jaxcable.reference import HighsLimits, limits_linprog
 
 jax.config.update("jax_enable_x64", True)
@@ -115,25 +131,47 @@ def draw_samples(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return r, d, v
 
 
-def bench_jax(robot, r, d, v, broken, repeats: int) -> dict:
-    """Compile time, steady-state times and the limits of one batched JAX call."""
-    call = lambda: jc.accel_limits(robot, r, d, v, broken=broken, actuator=True)  # noqa: E731
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(call())
-    compile_s = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
+def entry_point(robot, broken):
+    """The public call, as users make it (no jit of ours: ``accel_limits`` jits itself)."""
+    return lambda r, d, v: jc.accel_limits(robot, r, d, v, broken=broken, actuator=True)
+
+
+def kernel_alone(robot, broken):
+    """:func:`jaxcable.limits_kernel` vmapped over the samples, jitted once; the robot and a
+    scalar ``broken`` are traced arguments (as in the entry point: one program for all)."""
+    b = None if broken is None else np.int64(broken)
+    vmapped = jax.jit(
+        jax.vmap(
+            lambda rob, r_, d_, v_, b_: limits_kernel(rob, r_, d_, v_, b_, actuator=True),
+            in_axes=(None, 0, 0, 0, None),
+        )
+    )
+    return lambda r, d, v: vmapped(robot, r, d, v, b)
+
+
+def bench_jax(calls: dict, r, d, v, repeats: int) -> dict:
+    """Per callable ``f(r, d, v)``: the first call (compile + run), then ``repeats`` steady
+    calls, taken in rounds (one call of each callable per round: the load of a shared machine
+    falls on all alike); each call waited on with ``jax.block_until_ready``."""
+    res = {}
+    for name, call in calls.items():
         t0 = time.perf_counter()
-        out = jax.block_until_ready(call())
-        times.append(time.perf_counter() - t0)
-    return {
-        "compile_s": compile_s,
-        "times_s": times,
-        "min_s": min(times),
-        "median_s": statistics.median(times),
-        "dtype": str(out.a_max.dtype),
-        "limits": tuple(np.asarray(x) for x in out),
-    }
+        out = jax.block_until_ready(call(r, d, v))
+        res[name] = {"compile_s": time.perf_counter() - t0, "times_s": [], "out": out}
+    for _ in range(repeats):
+        for name, call in calls.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(call(r, d, v))
+            res[name]["times_s"].append(time.perf_counter() - t0)
+    for info in res.values():
+        out = info.pop("out")
+        info.update(
+            min_s=min(info["times_s"]),
+            median_s=statistics.median(info["times_s"]),
+            dtype=str(out.a_max.dtype),
+            limits=tuple(np.asarray(x) for x in out),
+        )
+    return res
 
 
 def bench_peer(solve, r, d, v) -> dict:
@@ -170,8 +208,18 @@ def agreement(jax_limits, peer_limits) -> dict:
 def run_case(robot, data, peer_data, name, broken, k, repeats) -> dict:
     n = data[0].shape[0]
     print(f"\n== {name}: N = {n:,}, actuator=True ==", flush=True)
-    res = bench_jax(robot, *data, broken, repeats)
+    both = bench_jax(
+        {"entry": entry_point(robot, broken), "kernel": kernel_alone(robot, broken)},
+        *data,
+        repeats,
+    )
+    res, ker = both["entry"], both["kernel"]
     jax_limits = res.pop("limits")
+    ker_limits = ker.pop("limits")
+    # Same limits: the entry point adds 0 (feasible) or NaN (infeasible: NaN already).
+    same = all(
+        np.array_equal(a, b, equal_nan=True) for a, b in zip(jax_limits, ker_limits, strict=True)
+    )
     feasible_fraction = float(np.mean(jax_limits[2]))
     case = {
         "case": name,
@@ -185,14 +233,28 @@ def run_case(robot, data, peer_data, name, broken, k, repeats) -> dict:
         "jax_pairs_per_s_min_time": n / res["min_s"],
         "jax_pairs_per_s_median": n / res["median_s"],
         "jax_dtype": res["dtype"],
+        "kernel_compile_s": ker["compile_s"],
+        "kernel_times_s": ker["times_s"],
+        "kernel_min_s": ker["min_s"],
+        "kernel_median_s": ker["median_s"],
+        "kernel_pairs_per_s_min_time": n / ker["min_s"],
+        "kernel_pairs_per_s_median": n / ker["median_s"],
+        "entry_over_kernel_min_time": ker["min_s"] / res["min_s"],
+        "entry_equals_kernel": bool(same),
         "feasible_fraction": feasible_fraction,
         "peers": {},
     }
-    print(f"JAX first call (compile + run): {res['compile_s']:.3f} s")
+    for label, info, key in (("entry point", res, "jax"), ("kernel alone", ker, "kernel")):
+        print(f"JAX {label}: first call (compile + run) {info['compile_s']:.3f} s")
+        print(
+            f"JAX {label}: steady state over {repeats} calls: min {info['min_s']:.4f} s "
+            f"({case[key + '_pairs_per_s_min_time']:,.0f} pairs/s), median "
+            f"{info['median_s']:.4f} s ({case[key + '_pairs_per_s_median']:,.0f} pairs/s); "
+            f"dtype {info['dtype']}"
+        )
     print(
-        f"JAX steady state over {repeats} calls: min {res['min_s']:.4f} s "
-        f"({case['jax_pairs_per_s_min_time']:,.0f} pairs/s), median {res['median_s']:.4f} s "
-        f"({case['jax_pairs_per_s_median']:,.0f} pairs/s); dtype {res['dtype']}"
+        f"entry point / kernel (min-time rates): {case['entry_over_kernel_min_time']:.3f}; "
+        f"same limits: {same}"
     )
     print(f"feasible fraction: {feasible_fraction:.4f}")
     p = peer_data[0].shape[0]
@@ -240,13 +302,15 @@ def markdown_table(cases: list[dict]) -> str:
 
     header = (
         "| case | JAX compile s | JAX steady pairs/s (min-time) | JAX median pairs/s "
+        "| kernel alone pairs/s (min-time) | entry / kernel "
         "| linprog pairs/s | highspy pairs/s | speedup vs highspy | feasible fraction |"
     )
-    lines = [header, "|" + "---|" * 8]
+    lines = [header, "|" + "---|" * 10]
     for c in cases:
         lines.append(
             f"| {c['case']} | {c['jax_compile_s']:.2f} | {c['jax_pairs_per_s_min_time']:,.0f} "
             f"| {c['jax_pairs_per_s_median']:,.0f} "
+            f"| {c['kernel_pairs_per_s_min_time']:,.0f} | {c['entry_over_kernel_min_time']:.2f} "
             f"| {peer(c, 'linprog', 'pairs_per_s')} | {peer(c, 'highspy', 'pairs_per_s')} "
             f"| {peer(c, 'highspy', 'speedup_of_jax', times)} "
             f"| {c['feasible_fraction']:.4f} |"
@@ -256,17 +320,31 @@ def markdown_table(cases: list[dict]) -> str:
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--n", type=int, default=1_000_000, help="random (r, d, v) samples")
+    parser.add_argument(
+        "--n", type=int, default=None, help="random (r, d, v) samples (default 10^6)"
+    )
     parser.add_argument(
         "--peer-samples",
         type=int,
-        default=2000,
-        help="samples the HiGHS peers solve (their rate is extrapolated); 0 skips them",
+        default=None,
+        help="samples the HiGHS peers solve (their rate is extrapolated); 0 skips them "
+        "(default 2000)",
     )
-    parser.add_argument("--repeats", type=int, default=5, help="timed steady-state JAX calls")
+    parser.add_argument(
+        "--repeats", type=int, default=5, help="timed steady-state calls of each JAX callable"
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="a short run: --n 100000 --peer-samples 200 unless given",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the random samples")
     parser.add_argument("--json", metavar="PATH", help="also write the results to this file")
     args = parser.parse_args(argv)
+    if args.n is None:
+        args.n = 100_000 if args.quick else 1_000_000
+    if args.peer_samples is None:
+        args.peer_samples = 200 if args.quick else 2000
     if args.n < 1:
         parser.error("--n must be at least 1")
     if args.repeats < 1:
