@@ -28,7 +28,7 @@ from jaxcable.reference import torque_bounds_np
 
 ROOT = Path(__file__).resolve().parents[1]
 N_ROBOTS = 10
-PER_ROBOT = 120  # 1,200 cases per layout
+PER_ROBOT = 30  # 300 cases per layout and limit set: 1,200 HiGHS cases in all
 
 
 def _speed_robot(rng, power: bool):

@@ -27,4 +27,4 @@ def test_readme_failure_study_block_matches_a_fresh_study():
     head = headline_markdown(summary)
     assert replace_block(readme, head, HEADLINE_BLOCK) == readme, "run `jaxcable figures`"
     # The paper case inside a batch is the batch of one (batch = single to 1e-9).
-    assert "largest relative difference" in block
+    assert "metrics agree: flags and counts exactly, values to 1e-9 relative" in block

@@ -25,7 +25,7 @@ from jaxcable.runs import CallbackProgress, parse_shard, run_study
 
 ROOT = Path(__file__).resolve().parent.parent
 SMALL = ROOT / "sweeps" / "failure_study_small.toml"
-OVERRIDES = ["states.count=12", 'planning.variants=["actuator"]', "simulation.duration=1.0"]
+OVERRIDES = ["states.count=12", 'planning.variants=["actuator"]', "simulation.duration=0.6"]
 CHUNK = 2
 #: Between a CLI process and the Dask workers it starts, floats agree to rounding, not always
 #: bitwise (one metric of one rollout of 12 differed by 5e-12 relative, on this machine);

@@ -35,6 +35,7 @@ from pathlib import Path
 from jaxcable.chunks import ResultLayout
 from jaxcable.errors import InputError
 from jaxcable.io.store import (
+    LOCK_PREFIX,
     StoreReport,
     check_output,
     finish_store,
@@ -200,12 +201,24 @@ def run_chunks(
     meter = as_progress(progress)
     # Before any lock file: a file or a foreign folder at ``path`` is refused untouched.
     check_output(path, overwrite=overwrite, expect=layout.format)
+    existed = path.exists()
+    ours = set() if not existed else {e.name for e in path.iterdir()}
     with contextlib.ExitStack() as stack:
         stack.enter_context(store_lock(path, "run", shared=shard is not None))
         if shard is not None:
             stack.enter_context(store_lock(path, f"shard-{shard[0]}-of-{shard[1]}"))
-        with store_lock(path, "init", wait=True):
-            opened = prepare_store(layout, path, what=what, overwrite=overwrite)
+        try:
+            with store_lock(path, "init", wait=True):
+                opened = prepare_store(layout, path, what=what, overwrite=overwrite)
+        except Exception:
+            # Refused (another result's store, unreadable): leave it as it was, without the
+            # lock files this call made.
+            for entry in path.iterdir() if path.exists() else ():
+                if entry.name.startswith(LOCK_PREFIX) and entry.name not in ours:
+                    entry.unlink(missing_ok=True)
+            if not existed and path.exists() and not any(path.iterdir()):
+                path.rmdir()
+            raise
         layout, plan = opened.layout, opened.layout.plan
         todo = [k for k in opened.todo if shard is None or k % shard[1] == shard[0]]
         left = sum(plan.items(k) for k in opened.todo)
