@@ -16,11 +16,11 @@ import time
 import jax
 
 jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp
-import numpy as np
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
-import jaxcable as jc
-from jaxcable.recovery.rollout import simulate_batch
+import jaxcable as jc  # noqa: E402
+from jaxcable.recovery.rollout import simulate_batch  # noqa: E402
 
 cf = jc.load_case(
     str(__import__("pathlib").Path(__file__).resolve().parent.parent / "sweeps" / "paper_case.toml")
