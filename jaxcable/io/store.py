@@ -223,12 +223,13 @@ def _remove_store(path: Path) -> None:
             entry.unlink()
 
 
-def remove_lock_files(path: str | Path) -> None:
-    r"""Remove the run layer's lock files from a finished store (called by the run that
-    consolidated it, while it still holds its locks), so that a finished store holds nothing
-    but Zarr's own files."""
+def remove_lock_files(path: str | Path, keep: frozenset[str] = frozenset()) -> None:
+    r"""Remove the run layer's lock files (but those named in ``keep``) from the store at
+    ``path``: called by the run that consolidated it, while it still holds its locks, so that
+    a finished store holds nothing but Zarr's own files, and by a refused run for the locks
+    it made itself."""
     for entry in Path(path).iterdir():
-        if _own_lock(entry.name):
+        if _own_lock(entry.name) and entry.name not in keep:
             with contextlib.suppress(FileNotFoundError):
                 entry.unlink()
 

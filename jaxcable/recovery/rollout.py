@@ -563,7 +563,6 @@ def phase_bucket(phase) -> jax.Array:
 def observe(
     ctx: StepContext,
     case,
-    carry: Carry,
     tr: Transition,
     lo: LineStep,
     cn: Connect,
@@ -630,7 +629,7 @@ def update_metrics(ctx: StepContext, case, carry: Carry, tr: Transition, lo, cn,
     (:func:`phase_bucket`), judged only after the failure."""
     since = jnp.where(pl.retight, 0, jnp.minimum(carry.since_retight + 1, 1 << 20))
     in_window = since * ctx.dt < RETIGHT_WINDOW_S
-    obs = observe(ctx, case, carry, tr, lo, cn, cmd, pl, in_window)
+    obs = observe(ctx, case, tr, lo, cn, cmd, pl, in_window)
     acc = accumulate(carry.acc, obs, phase_bucket(tr.phase), ctx.t >= case.t_fail)
     return acc, since
 

@@ -35,7 +35,6 @@ from pathlib import Path
 from jaxcable.chunks import ResultLayout
 from jaxcable.errors import InputError
 from jaxcable.io.store import (
-    LOCK_PREFIX,
     StoreReport,
     check_output,
     finish_store,
@@ -202,7 +201,7 @@ def run_chunks(
     # Before any lock file: a file or a foreign folder at ``path`` is refused untouched.
     check_output(path, overwrite=overwrite, expect=layout.format)
     existed = path.exists()
-    ours = set() if not existed else {e.name for e in path.iterdir()}
+    ours = {e.name for e in path.iterdir()} if existed else set()  # the lock files already there
     with contextlib.ExitStack() as stack:
         stack.enter_context(store_lock(path, "run", shared=shard is not None))
         if shard is not None:
@@ -213,9 +212,7 @@ def run_chunks(
         except Exception:
             # Refused (another result's store, unreadable): leave it as it was, without the
             # lock files this call made.
-            for entry in path.iterdir() if path.exists() else ():
-                if entry.name.startswith(LOCK_PREFIX) and entry.name not in ours:
-                    entry.unlink(missing_ok=True)
+            remove_lock_files(path, keep=frozenset(ours))
             if not existed and path.exists() and not any(path.iterdir()):
                 path.rmdir()
             raise
