@@ -90,7 +90,9 @@ def test_stage_metrics_count_a_saturating_demand_in_its_phase(case_file):
     cmd = ro.command(ctx, cf.case, sensed, tr, jnp.asarray(0.5), cn)
     taus = jnp.tile(jnp.asarray([20.0, 20.0, 0.0, 20.0]), (4, 1))
     pl = _plant_out(cf, taus, jnp.tile(jnp.asarray([1.0, 1.0, 0.0, 1.0]), (4, 1)))
-    update = jax.jit(lambda cm: ro.update_metrics(ctx, cf.case, carry, tr, lo, cn, cm, pl)[0])
+    update = jax.jit(
+        lambda cm: mt.unpack(ro.update_metrics(ctx, cf.case, carry, tr, lo, cn, cm, pl)[0])
+    )
     tol = float(cf.settings.limit_tol) * 4.0  # c_max - c_min = 4 N m
     for excess, counted in ((0.5 * tol, 0), (2.0 * tol, 1)):
         beyond = cmd.beyond.at[0].set(excess)
@@ -108,7 +110,7 @@ def test_stage_metrics_count_a_saturating_demand_in_its_phase(case_file):
         cmd._replace(beyond=cmd.beyond.at[0].set(1.0)),
         pl,
     )[0]
-    assert int(early["torque_saturated_steps"].sum()) == 0
+    assert int(mt.unpack(early)["torque_saturated_steps"].sum()) == 0
 
 
 def test_stage_metrics_count_one_substep_of_slack_and_a_retightening_peak(case_file):
@@ -122,15 +124,16 @@ def test_stage_metrics_count_one_substep_of_slack_and_a_retightening_peak(case_f
     tauts = jnp.tile(jnp.asarray([1.0, 1.0, 0.0, 1.0]), (4, 1))
     slack = ro.PlantOut(*_plant_out(cf, taus.at[1, 0].set(0.0), tauts.at[1, 0].set(0.0), True))
     acc, since = ro.update_metrics(ctx, cf.case, carry, tr, lo, cn, cmd, slack)
+    acc = mt.unpack(acc)  # the carry packs rows by group
     assert int(since) == 0 and int(acc["retightenings"][1]) == 1
     assert int(acc["slack_steps"][1]) == 1 and int(acc["plant_tension_violations"][1]) == 1
     peak = _plant_out(cf, taus.at[3, 1].set(60.0), tauts, True)
-    acc, _ = ro.update_metrics(ctx, cf.case, carry, tr, lo, cn, cmd, peak)
+    acc = mt.unpack(ro.update_metrics(ctx, cf.case, carry, tr, lo, cn, cmd, peak)[0])
     assert int(acc["plant_tension_violations"][1]) == 1
     assert float(acc["retightening_peak_N"][1]) == 60.0
     # Within the tolerance (0.45 N on 45 N of range): no violation.
     near = _plant_out(cf, taus.at[3, 1].set(50.3), tauts)
-    acc, _ = ro.update_metrics(ctx, cf.case, carry, tr, lo, cn, cmd, near)
+    acc = mt.unpack(ro.update_metrics(ctx, cf.case, carry, tr, lo, cn, cmd, near)[0])
     assert int(acc["plant_tension_violations"].sum()) == 0
 
 
@@ -175,7 +178,7 @@ def test_summary_store_and_docs_are_made_from_the_table():
 
 
 def test_phased_rows_expand_and_the_strategy_is_connect_and_line():
-    acc = {k: v for k, v in mt.init_accumulators(jnp.float64).items()}
+    acc = mt.unpack(mt.init_accumulators(jnp.float64))
     acc["torque_saturated_steps"] = jnp.asarray([2, 3, 7], jnp.int32)
     acc["torque_excess_Nm"] = jnp.asarray([0.1, 0.3, 9.0])
     acc["min_live_tension_N"] = jnp.asarray([6.0, jnp.inf, 4.0])
@@ -269,3 +272,28 @@ def test_one_tolerance_policy(small):
     strict, _, _ = _run(small, "actuator", [8, 20], limit_tol=0.0)  # a float leaf: same program
     assert np.all(np.asarray(strict.torque_saturated_steps) > 0)
     assert not np.any(np.asarray(strict.clean))
+
+
+def test_planning_variant_as_data_is_checked_and_named():
+    st = planning_settings(ro.DEFAULT_SETTINGS, "iterative", among=("actuator", "iterative"))
+    assert int(st.variant) == 1 and st.variants == ("actuator", "iterative")
+    assert st.planning == "iterative" and st.connect == "lp"  # static fields: among[0]'s
+    static = planning_settings(ro.DEFAULT_SETTINGS, "iterative")
+    assert static.variant is None and static.planning == "iterative"
+    with pytest.raises(jc.InputError, match="not among"):
+        planning_settings(ro.DEFAULT_SETTINGS, "iterative", among=("actuator",))
+    with pytest.raises(jc.InputError, match="variant: expected an integer index"):
+        dataclasses.replace(st, variant=np.int32(2))
+    with pytest.raises(jc.InputError, match="variants: expected names"):
+        dataclasses.replace(st, variants=("actuator", "previous"))
+
+
+def test_safe_sqrt_is_exact_with_a_zero_derivative_at_zero():
+    from jaxcable.model.vectors import safe_sqrt
+
+    assert float(safe_sqrt(jnp.float64(0.0))) == 0.0 and float(safe_sqrt(jnp.float64(4.0))) == 2.0
+    assert float(jax.grad(safe_sqrt)(jnp.float64(0.0))) == 0.0
+    assert float(jax.grad(safe_sqrt)(jnp.float64(4.0))) == pytest.approx(0.25, rel=1e-15)
+    # Reverse and forward mode under vmap: no NaN at zero.
+    g = jax.vmap(jax.grad(lambda x: safe_sqrt(x * x)))(jnp.asarray([0.0, -3.0, 2.0]))
+    np.testing.assert_array_equal(np.asarray(g), [0.0, -1.0, 1.0])

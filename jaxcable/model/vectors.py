@@ -40,11 +40,27 @@ def vcross(a: Vec, b: Vec) -> Vec:
     )
 
 
+@jax.custom_jvp
+def safe_sqrt(x: jax.Array) -> jax.Array:
+    r"""``sqrt(max(x, 0))`` whose derivative at 0 is 0 (not ``0 * inf = NaN``): for norms of
+    vectors that are often exactly zero. A custom JVP, not the double-``where`` idiom
+    ``sqrt(where(x > 0, x, 1)) * (x > 0)``: XLA may evaluate the two conditions in different
+    fusions with different rounding of ``x`` (FMA contraction), and then returns exactly 1
+    for a zero norm (measured in the rollout's force shortfall, 0.3.0)."""
+    return jnp.sqrt(jnp.maximum(x, 0.0))
+
+
+@safe_sqrt.defjvp
+def _safe_sqrt_jvp(primals, tangents):
+    (x,), (t,) = primals, tangents
+    y = safe_sqrt(x)
+    pos = y > 0
+    return y, jnp.where(pos, t / (2.0 * jnp.where(pos, y, 1.0)), 0.0)
+
+
 def vnorm(a: Vec) -> jax.Array:
-    """Euclidean norm of a tuple vector with a finite gradient at zero (double where)."""
-    sq = vdot(a, a)
-    pos = sq > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+    """Euclidean norm of a tuple vector with a finite gradient at zero (:func:`safe_sqrt`)."""
+    return safe_sqrt(vdot(a, a))
 
 
 def dot3(a: jax.Array, b: jax.Array) -> jax.Array:

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 from jaxcable.errors import InputError
 from jaxcable.limits.api import limits_kernel
 from jaxcable.model.robot import CableRobot, motor_speed, speed_torque_bounds
-from jaxcable.model.vectors import cross3, mdot, solve3
+from jaxcable.model.vectors import cross3, mdot, safe_sqrt, solve3
 
 __all__ = ["Connect", "moving_frame", "connect_lp", "connect_iterative", "live_indices"]
 
@@ -61,8 +61,8 @@ class Connect(NamedTuple):
 def _unit(x, fallback):
     n2 = mdot(x, x)
     ok = n2 > 1e-30
-    n = jnp.sqrt(jnp.where(ok, n2, 1.0))
-    return jnp.where(ok, x / n, fallback), jnp.where(ok, n, 0.0)
+    n = safe_sqrt(n2)  # exact where ok; no inner where that XLA could evaluate apart
+    return jnp.where(ok, x / jnp.maximum(n, 1e-15), fallback), jnp.where(ok, n, 0.0)
 
 
 def moving_frame(r, v, sp):

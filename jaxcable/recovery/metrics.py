@@ -40,8 +40,10 @@ __all__ = [
     "SUMMARY_FIELDS",
     "Summary",
     "metric",
+    "GROUPS",
     "init_accumulators",
     "accumulate",
+    "unpack",
     "summary_from",
     "store_variables",
     "docs_table",
@@ -518,50 +520,87 @@ Summary.__doc__ = _summary_doc()
 Summary.__module__ = __name__
 
 
+def _group(m: Metric) -> str:
+    """The accumulator group of a non-final row: rows that fold alike share one array."""
+    return f"{m.reduce}:{m.dtype}:{'phased' if m.phased else 'run'}"
+
+
+#: The non-final rows by accumulator group, in table order (``group -> rows``). The rollout
+#: carries one array per group (``(rows,)`` or ``(rows, 3)``), not one per row: 8 arrays
+#: instead of 31, folded with one ``where`` each (per-row folding cost ~20 % of a rollout's
+#: steady time on XLA:CPU, measured in 0.3.0: 192 against 240 rollouts/s without metrics).
+GROUPS: dict[str, tuple[Metric, ...]] = {}
+for _m in METRICS:
+    if _m.reduce != "final":
+        GROUPS.setdefault(_group(_m), ())
+        GROUPS[_group(_m)] += (_m,)
+del _m
+
+
+def _keys(g: str) -> tuple[str, ...]:
+    """The carry's arrays of group ``g``: one per phase for a phased group."""
+    return tuple(f"{g}:{p}" for p in PHASE_NAMES) if g.endswith(":phased") else (g,)
+
+
 def init_accumulators(dtype) -> dict:
-    """The accumulators of every non-final row before the first step (one sample)."""
-    return {m.name: m.init(dtype) for m in METRICS if m.reduce != "final"}
+    """The accumulators of every non-final row before the first step (one sample), packed by
+    group (:data:`GROUPS`), a phased group as one ``(rows,)`` array per phase (a ``(rows, 3)``
+    array per sample was laid out batch-major and transposed at every step);
+    :func:`unpack` gives them by row."""
+    return {
+        k: jnp.stack([m.init(dtype)[..., 0] if m.phased else m.init(dtype) for m in rows])
+        for g, rows in GROUPS.items()
+        for k in _keys(g)
+    }
+
+
+def unpack(acc: dict) -> dict:
+    """The packed accumulators by row name (one sample): a phased row as ``(3,)``."""
+    out = {}
+    for g, rows in GROUPS.items():
+        keys = _keys(g)
+        for i, m in enumerate(rows):
+            parts = [acc[k][i] for k in keys]
+            out[m.name] = jnp.stack(parts, -1) if m.phased else parts[0]
+    return out
 
 
 def accumulate(acc: dict, obs: dict, bucket, counted) -> dict:
-    r"""Fold one step's observations into the accumulators (one sample).
+    r"""Fold one step's observations into the packed accumulators (one sample).
 
     ``obs[name]``: the step's value of every non-final row (``latch``/``stay`` rows give
     ``(value, flag)``); ``bucket``: the step's phase index in :data:`PHASE_NAMES`;
     ``counted``: the step is judged at all (after the failure). A ``stay`` row's value is the
     time at the end of the step."""
-    assert set(obs) == set(acc), sorted(set(obs) ^ set(acc))
+    names = {m.name for rows in GROUPS.values() for m in rows}
+    assert set(obs) == names, sorted(set(obs) ^ names)
     out = {}
-    for m in METRICS:
-        if m.reduce == "final":
-            continue
-        a, x = acc[m.name], obs[m.name]
-        if m.reduce in ("latch", "stay"):
-            value, flag = x
-            flag = flag & counted
-            if m.reduce == "latch":
-                out[m.name] = jnp.where(flag & _unset(a, m), value, a)
+    for g, rows in GROUPS.items():
+        reduce, dtype = rows[0].reduce, acc[_keys(g)[0]].dtype
+        if reduce in ("latch", "stay"):
+            a = acc[g]
+            value = jnp.stack([jnp.asarray(obs[m.name][0], dtype) for m in rows])
+            flag = jnp.stack([jnp.asarray(obs[m.name][1]) for m in rows]) & counted
+            unset = jnp.isnan(a) if rows[0].dtype == "float" else ~a
+            if reduce == "latch":
+                out[g] = jnp.where(flag & unset, value, a)
             else:
-                out[m.name] = jnp.where(flag, jnp.where(_unset(a, m), value, a), _unset_value(a))
+                out[g] = jnp.where(flag, jnp.where(unset, value, a), _unset_value(a))
             continue
-        if m.reduce == "last":
-            out[m.name] = jnp.asarray(x, a.dtype)
+        x = jnp.stack([jnp.asarray(obs[m.name]).astype(dtype) for m in rows])
+        if reduce == "last":
+            out[g] = x
             continue
-        on = counted
-        if m.phased:
-            on = counted & (jnp.arange(len(PHASE_NAMES)) == bucket)
-        x = jnp.asarray(x)
-        if m.reduce == "sum":
-            out[m.name] = a + jnp.where(on, x, 0).astype(a.dtype)
-        elif m.reduce == "max":
-            out[m.name] = jnp.where(on, jnp.maximum(a, x.astype(a.dtype)), a)
-        else:
-            out[m.name] = jnp.where(on, jnp.minimum(a, x.astype(a.dtype)), a)
+        for i, k in enumerate(_keys(g)):
+            a = acc[k]
+            on = counted & (bucket == i) if rows[0].phased else counted
+            if reduce == "sum":
+                out[k] = a + jnp.where(on, x, 0).astype(dtype)
+            elif reduce == "max":
+                out[k] = jnp.where(on, jnp.maximum(a, x), a)
+            else:
+                out[k] = jnp.where(on, jnp.minimum(a, x), a)
     return out
-
-
-def _unset(a, m):
-    return jnp.isnan(a) if m.dtype == "float" else ~a
 
 
 def _unset_value(a):
@@ -577,8 +616,8 @@ def _strategy(m: Metric, a):
 
 
 def summary_from(acc: dict, final: dict) -> Summary:
-    r"""The :class:`Summary` from the accumulators (phase axis last, after the batch axis is
-    moved: ``(..., 3)``) and the ``final`` rows (computed by the rollout)."""
+    r"""The :class:`Summary` from the accumulators by row (:func:`unpack`; phase axis last:
+    ``(..., 3)``) and the ``final`` rows (computed by the rollout)."""
     finals = {m.name for m in METRICS if m.reduce == "final"}
     assert finals <= set(final) <= set(_BY_NAME), sorted(finals ^ set(final))
     out = {}

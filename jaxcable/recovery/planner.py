@@ -45,7 +45,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxcable.model.vectors import mdot
+from jaxcable.model.vectors import mdot, safe_sqrt
 
 __all__ = [
     "quintic",
@@ -158,7 +158,7 @@ def line_plan(r, v, sp, t, a0, *, replans=0, scenario=Scenario.FEASIBLE) -> Line
     initial acceleration ``a0`` (the limit at half distance; the caller evaluates it)."""
     vec = sp - r
     n2 = mdot(vec, vec)
-    length = jnp.sqrt(jnp.where(n2 > 0, n2, 1.0)) * (n2 > 0)
+    length = safe_sqrt(n2)
     d = jnp.where(n2 > 0, vec / jnp.where(length > 0, length, 1.0), jnp.array([1.0, 0, 0]))
     v0 = mdot(v, d)
     T = jnp.maximum(bang_bang_time(length, v0, a0), 1e-3)

@@ -76,12 +76,14 @@ from jaxcable.model.vectors import (
     rmax,
     rnanmax,
     rnanmin,
+    rsum,
+    safe_sqrt,
     solve3,
     vecmat,
     weighted_gram,
 )
 from jaxcable.recovery.connecting import Connect, connect_iterative, connect_lp, moving_frame
-from jaxcable.recovery.metrics import Summary, accumulate, init_accumulators, summary_from
+from jaxcable.recovery.metrics import Summary, accumulate, init_accumulators, summary_from, unpack
 from jaxcable.recovery.planner import (
     LineState,
     LineStep,
@@ -101,6 +103,7 @@ from jaxcable.recovery.plant import (
     rest_state,
 )
 from jaxcable.recovery.types import (
+    PLANNING,
     REACHED_POS,
     REACHED_SPEED,
     FailureCase,
@@ -255,7 +258,7 @@ def _distribute(robot, r, a, alive):
     short = w - vecmat(clipped * alive, u)
     sq = mdot(short, short)
     # A sqrt whose derivative at 0 is 0, not 0 * inf = NaN (no shortfall is the usual case).
-    return tau, clipped, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)) * (sq > 0), sq
+    return tau, clipped, safe_sqrt(sq), sq
 
 
 def _torques(robot, r, v, a, tau):
@@ -273,19 +276,32 @@ def _velocity(robot, r, omega, alive):
 
 
 def _limits_fn(robot, broken, settings):
-    def lim(r, d, v):
-        out = limits_kernel(
-            robot, r, d, v, broken, actuator=settings.actuator, method=settings.limits_method
-        )
-        return out.a_min, out.a_max
+    def with_(actuator, method):
+        def lim(r, d, v):
+            out = limits_kernel(robot, r, d, v, broken, actuator=actuator, method=method)
+            return out.a_min, out.a_max
 
-    return lim
+        return lim
+
+    if settings.variant is None:
+        return with_(settings.actuator, settings.limits_method)
+    branches = [
+        with_(PLANNING[p]["actuator"], PLANNING[p]["limits_method"]) for p in settings.variants
+    ]
+    return lambda r, d, v: jax.lax.switch(settings.variant, branches, r, d, v)
 
 
 def _connect_fn(robot, settings):
-    if settings.connect == "lp":
-        return partial(connect_lp, robot, actuator=settings.actuator)
-    return partial(connect_iterative, robot, angles=settings.angles, actuator=settings.actuator)
+    def with_(connect, actuator):
+        if connect == "lp":
+            return partial(connect_lp, robot, actuator=actuator)
+        return partial(connect_iterative, robot, angles=settings.angles, actuator=actuator)
+
+    if settings.variant is None:
+        return with_(settings.connect, settings.actuator)
+    # The planning variant as data: the batch shares one index, so only its branch runs.
+    branches = [with_(PLANNING[p]["connect"], PLANNING[p]["actuator"]) for p in settings.variants]
+    return lambda *a: jax.lax.switch(settings.variant, branches, *a)
 
 
 def nominal_state(robot: CableRobot, case: FailureCase, l0, t) -> PlantState:
@@ -547,9 +563,15 @@ def plant_substeps(ctx: StepContext, cases, l0, carry: Carry, cmd: Command) -> P
     (st, taut, lcp_res, retight), (taus, tauts) = jax.lax.scan(
         sub, init, None, length=settings.substeps
     )
-    nominal = _vm(lambda c, l_: nominal_state(robot, c, l_, t + ctx.dt))(cases, l0)
     before = ~(t >= cases.t_fail)
-    st = jax.tree_util.tree_map(lambda a, b: jnp.where(before, a, b), nominal, st)
+
+    def prescribe(st):
+        nominal = _vm(lambda c, l_: nominal_state(robot, c, l_, t + ctx.dt))(cases, l0)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(before, a, b), nominal, st)
+
+    # A branch of the whole batch, not a select per sample: once every sample has failed (most
+    # of a run) the nominal motion costs nothing.
+    st = jax.lax.cond(jnp.any(before), prescribe, lambda s: s, st)
     return PlantOut(st, taut, taus, tauts, retight, lcp_res)
 
 
@@ -616,9 +638,11 @@ def observe(
         # Smooth costs: plain sums of squares (no max, no count), so that their derivatives
         # are those of the path.
         "tracking_cost": dt * err2,
-        "torque_excess_cost": dt * jnp.sum(excess * excess),
+        "torque_excess_cost": dt * rsum(excess * excess),
         "shortfall_cost": dt * cmd.short_sq,
-        "slack_cost": dt * jnp.sum(jnp.where(live, below * below, 0.0)) / taus.shape[0],
+        # Unrolled sums (rsum): a jnp.sum over (substeps, m) became a reduction kernel that
+        # XLA:CPU ran multi-threaded at every step, ~30 % of a rollout's time (0.3.0).
+        "slack_cost": dt * rsum(rsum(jnp.where(live, below * below, 0.0))) / taus.shape[0],
     }
 
 
@@ -637,7 +661,7 @@ def update_metrics(ctx: StepContext, case, carry: Carry, tr: Transition, lo, cn,
 def finalize(case, settings: Settings, last: Carry) -> Summary:
     r"""The :class:`Summary` of one sample from its last carry: the accumulated rows, and the
     rows the table marks ``final`` (the verdict)."""
-    acc = last.acc
+    acc = unpack(last.acc)
     t_detect = case.t_fail + settings.detection_delay
     nan = jnp.asarray(jnp.nan, acc["final_position_error_m"].dtype)
     unfinished = last.phase != Phase.HOLD

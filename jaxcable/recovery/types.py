@@ -94,6 +94,8 @@ class FailureCase:
             )
 
 
+#: The planning variants' names, in order (:data:`PLANNING` has their fields).
+PLANNING_NAMES = ("actuator", "no_actuator", "iterative")
 #: Connecting-path strategies and line-limit methods of :class:`Settings`.
 CONNECT_METHODS = ("lp", "iterative")
 LIMITS_METHODS = ("exact", "iterative")
@@ -128,6 +130,14 @@ class Settings:
             (static: they fix the number of steps).
         max_replans: bound on new polynomials on the line (static).
         angles: rotations tried by the iterative connecting path (static).
+        variant: None (default: the planning is the static ``connect``, ``limits_method``
+            and ``actuator``), or the planning variant as data: an integer leaf, the index of
+            a variant in ``variants``, which then overrides those three fields. As data, one
+            compiled rollout serves every variant (``lax.switch`` on the batch's one index:
+            only the variant's branch runs); a study runs so (:func:`planning_settings` with
+            ``among``).
+        variants: the names (:data:`PLANNING`) that ``variant`` indexes (static: the
+            compiled program holds a branch for each).
     """
 
     connect_threshold: jax.Array = 0.01
@@ -148,6 +158,8 @@ class Settings:
     duration: float = _static(2.0)
     max_replans: int = _static(3)
     angles: int = _static(7)
+    variant: jax.Array | None = None
+    variants: tuple = _static(tuple(PLANNING_NAMES))
 
     def __post_init__(self):
         def bad(field, problem, fix=None):
@@ -179,6 +191,23 @@ class Settings:
                 bad(name, f"expected a positive number, got {value!r}")
         if self.duration * self.rate < 1:
             bad("duration", f"{self.duration} s at {self.rate} Hz is less than one control step")
+        if not self.variants or any(p not in PLANNING_NAMES for p in self.variants):
+            bad("variants", f"expected names among {list(PLANNING_NAMES)}, got {self.variants!r}")
+        # Concrete NumPy/JAX values only: PyTree rebuilds pass placeholders and in_axes ints.
+        v = self.variant
+        if isinstance(v, np.ndarray | np.generic | jax.Array) and not isinstance(
+            v, jax.core.Tracer
+        ):
+            v = np.asarray(v)
+            if (
+                v.ndim != 0
+                or not np.issubdtype(v.dtype, np.integer)
+                or not (0 <= int(v) < len(self.variants))
+            ):
+                bad(
+                    "variant",
+                    f"expected an integer index into {list(self.variants)}, got {self.variant!r}",
+                )
         for name in _POSITIVE + _NON_NEGATIVE:
             x = _concrete_float(getattr(self, name))
             if x is None:
@@ -195,6 +224,8 @@ class Settings:
     @property
     def planning(self) -> str:
         """The planning variant these settings are (:data:`PLANNING`), or ``"custom"``."""
+        if self.variant is not None:
+            return self.variants[int(self.variant)]
         for name, fields in PLANNING.items():
             if all(getattr(self, k) == v for k, v in fields.items()):
                 return name
@@ -209,15 +240,32 @@ PLANNING = {
     "no_actuator": {"connect": "lp", "limits_method": "exact", "actuator": False},
     "iterative": {"connect": "iterative", "limits_method": "iterative", "actuator": True},
 }
+assert tuple(PLANNING) == PLANNING_NAMES
 
 
-def planning_settings(settings: Settings, planning: str) -> Settings:
-    """``settings`` with the static fields of the planning variant ``planning``."""
-    if planning not in PLANNING:
-        raise InputError(
-            f"planning: expected one of {list(PLANNING)}, got {planning!r}", field="planning"
+def planning_settings(
+    settings: Settings, planning: str, *, among: tuple[str, ...] | None = None
+) -> Settings:
+    """``settings`` with the static fields of the planning variant ``planning``; with ``among``
+    (the variants of a study, ``planning`` one of them), the variant as data instead
+    (``variant`` its index in ``among``, the static fields those of ``among[0]``), so that the
+    variants share one compilation."""
+    for name in [planning, *(among or ())]:
+        if name not in PLANNING:
+            raise InputError(
+                f"planning: expected one of {list(PLANNING)}, got {name!r}", field="planning"
+            )
+    if among is not None:
+        among = tuple(among)
+        if planning not in among:
+            raise InputError(f"planning: {planning!r} is not among {list(among)}", field="planning")
+        return dataclasses.replace(
+            settings,
+            **PLANNING[among[0]],
+            variant=np.int32(among.index(planning)),
+            variants=among,
         )
-    return dataclasses.replace(settings, **PLANNING[planning])
+    return dataclasses.replace(settings, **PLANNING[planning], variant=None)
 
 
 class Trajectory(NamedTuple):

@@ -23,7 +23,9 @@ from jaxcable.chunks import Plan, ResultLayout, Variable, plan_chunks
 from jaxcable.model.robot import robot_dict
 from jaxcable.recovery.metrics import SUMMARY_FIELDS, store_variables
 from jaxcable.recovery.rollout import simulate_batch
+from jaxcable.recovery.types import planning_settings
 from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, PARAM_UNITS, StudySpec
+from jaxcable.studies.states import state_coords
 
 __all__ = ["FORMAT", "METRICS", "study_layout", "iter_study_chunks", "compute"]
 
@@ -48,7 +50,6 @@ def study_layout(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES) -> R
     variant, per-state coordinates (``r_fail``, ``v_fail``, ``t_fail``, ``broken`` 1-based,
     ``sp``, ``in_workspace``) and chunks of ``chunk_states`` states."""
     plan = plan_chunks(spec.shape, len(spec.params) + 1, chunk_states)
-    st = spec.states
     coords = {p.name: ((p.name,), p.values, {"units": PARAM_UNITS[p.name]}) for p in spec.params}
     # The variants by name (plain ``xr.open_zarr`` selects them: ``sel(planning="actuator")``).
     coords["planning"] = (
@@ -56,38 +57,7 @@ def study_layout(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES) -> R
         np.array(spec.planning, dtype=str),
         {"long_name": "planning variant"},
     )
-    coords["state"] = (("state",), np.arange(st.n), {"long_name": "failure state index"})
-    coords["axis"] = (("axis",), np.arange(3), {"long_name": "axis", "flag_meanings": "x y z"})
-    coords["r_fail"] = (
-        ("state", "axis"),
-        np.asarray(st.r_fail, float),
-        {"units": "m", "long_name": "position at the failure"},
-    )
-    coords["v_fail"] = (
-        ("state", "axis"),
-        np.asarray(st.v_fail, float),
-        {"units": "m/s", "long_name": "velocity at the failure"},
-    )
-    coords["t_fail"] = (
-        ("state",),
-        np.asarray(st.t_fail, float),
-        {"units": "s", "long_name": "failure time"},
-    )
-    coords["broken"] = (
-        ("state",),
-        np.asarray(st.broken, np.int32) + 1,
-        {"long_name": "broken cable (1-based)"},
-    )
-    coords["sp"] = (
-        ("state", "axis"),
-        np.asarray(st.sp, float),
-        {"units": "m", "long_name": "safe pose"},
-    )
-    coords["in_workspace"] = (
-        ("state",),
-        np.asarray(st.in_workspace, bool),
-        {"long_name": "in the nominal (4-cable) workspace"},
-    )
+    coords.update(state_coords(spec.states))  # written chunk by chunk when sampled
     static = {
         k: getattr(spec.settings, k)
         for k in ("rate", "substeps", "duration", "max_replans", "angles")
@@ -132,8 +102,9 @@ def iter_study_chunks(
     spec: StudySpec, plan: Plan, chunks: list[int] | None = None, *, devices=None
 ) -> Iterator[tuple[int, tuple[slice, ...], dict[str, np.ndarray]]]:
     r"""Roll out chunks (default: all, in order) and yield ``(k, region, metrics)`` with NumPy
-    arrays of the region's shape. Every chunk is padded to the chunk's number of states, so each
-    planning variant compiles once; memory is bounded by two chunks (no time series)."""
+    arrays of the region's shape. Every chunk is padded to the chunk's number of states, and
+    the planning variant is data, so a study compiles once; memory is bounded by two chunks
+    (no time series)."""
     chunks = list(range(plan.n_chunks)) if chunks is None else list(chunks)
     n_outer = len(spec.params)
     size = plan.chunk[-1]
@@ -152,7 +123,10 @@ def iter_study_chunks(
             return k, region, states, run, None
         cases = states.take(_pad(run, size)).cases(dtype)
         robot = jax.tree_util.tree_map(jnp.asarray, spec.robot_at(values))
-        settings = spec.settings_at(planning, values)
+        # The planning variant as data: every variant of the study shares one compilation.
+        settings = planning_settings(
+            spec.settings_at(planning, values), planning, among=spec.planning
+        )
         return k, region, states, run, simulate_batch(robot, cases, settings, devices=devices)
 
     def collect(pending):
