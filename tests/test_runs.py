@@ -268,3 +268,57 @@ def test_two_shards_one_killed_and_rerun_give_the_same_store(cli_reference, cli_
     _assert_same_store(cli_reference, out)  # the same kind of process: bitwise
     raw = xr.open_zarr(out)  # consolidated by whichever shard finished last
     assert list(raw.planning.values) == ["actuator"]
+
+
+# --------------------------------------------------------------------------- states per chunk
+
+#: 48 grid states outside the frame (x < 0): nothing is rolled out, so the store machinery
+#: runs in a fraction of a second.
+OUTSIDE = [
+    'states.sampling="grid"',
+    "states.x=[-0.5, -0.4, -0.3]",
+    "states.y=[0.5, 0.6]",
+    'states.direction="towards_sp"',
+    "states.speed=[0.5]",
+    'planning.variants=["actuator", "no_actuator"]',
+]
+
+
+def test_coordinates_are_written_by_their_chunks_and_resume(tmp_path):
+    import dataclasses
+
+    import zarr
+
+    from jaxcable.io.store import chunk_coords, prepare_store, write_chunk
+    from jaxcable.runs.results import StudyChunks
+    from jaxcable.studies.engine import compute, study_layout
+    from jaxcable.studies.states import STATE_COORDS, SampledStates
+
+    spec = load_study(SMALL, OUTSIDE).spec
+    assert isinstance(spec.states, SampledStates) and spec.shape == (2, 48)
+    layout = study_layout(spec, 16)  # 2 x 3 chunks; the first variant's write the states
+    assert chunk_coords(layout, 1) == tuple(STATE_COORDS) and chunk_coords(layout, 4) == ()
+    path = tmp_path / "s.zarr"
+    opened = prepare_store(layout, path, what="study")
+    assert opened.todo == tuple(range(6))
+    group = zarr.open_group(str(path), mode="r")
+    assert list(group["_jaxcable"].attrs["coords_per_chunk"]) == list(STATE_COORDS)
+    assert not (path / "r_fail" / "c").exists()  # nothing made at prepare
+    for k, region, values in StudyChunks(spec).iter_chunks(opened.layout, [1, 4]):
+        write_chunk(path, opened.layout, k, region, values)
+    r = np.asarray(zarr.open_group(str(path), mode="r")["r_fail"][...])
+    np.testing.assert_array_equal(r[16:32], spec.states.rows(16, 32).r_fail)  # bitwise
+    assert np.isnan(r[:16]).all() and np.isnan(r[32:]).all()
+    # A done chunk whose coordinates are missing is computed again; then the store holds the
+    # in-memory result (values and coordinates; the store encodes list attributes as JSON).
+    (path / "t_fail" / "c" / "1").unlink()
+    rep = run_study(spec, path, chunk_states=16, progress=False)
+    assert (rep.computed, rep.skipped, rep.repaired) == (5, 1, 1)
+    xr.testing.assert_equal(open_study(path).load(), compute(spec, 16))
+    # A store that holds its coordinates whole (0.3) resumes: they are not written again.
+    table = dataclasses.replace(spec, states=spec.states.table())
+    assert table.fingerprint() == spec.fingerprint()
+    old = tmp_path / "old.zarr"
+    prepare_store(study_layout(table, 16), old, what="study")
+    run_study(spec, old, chunk_states=16, progress=False)
+    xr.testing.assert_identical(open_study(old).load(), open_study(path).load())

@@ -19,6 +19,7 @@ import zarr
 from jaxcable.errors import ConfigError, StoreError
 from jaxcable.io import load_study, open_study
 from jaxcable.recovery import simulate
+from jaxcable.recovery.rollout import rollout
 from jaxcable.recovery.types import planning_settings
 from jaxcable.runs import run_study
 from jaxcable.studies import (
@@ -41,7 +42,11 @@ RTOL = 1e-9
 @pytest.fixture(scope="module")
 def small():
     loaded = load_study(SMALL)
-    return loaded, compute(loaded.spec, loaded.chunk_states)
+    before = rollout._cache_size()
+    ds = compute(loaded.spec, loaded.chunk_states)
+    # The planning variant is data: the study's three variants share one compilation.
+    assert rollout._cache_size() - before <= 1, rollout._cache_size() - before
+    return loaded, ds
 
 
 def test_quasi_random_states_are_seeded_and_low_discrepancy():
@@ -242,3 +247,64 @@ def test_killed_study_resumes_to_an_identical_store(tmp_path):
     assert f"{done} already present (resumed)" in out.stdout
     a, b = open_study(path).load(), open_study(ref).load()
     xr.testing.assert_identical(a, b)  # values, coordinates and attributes
+
+
+# --------------------------------------------------------------------------- 2e8 states
+
+#: A study of 2e8 states (its whole table: 2e8 x 11 float64, 17.6 GB) in at most this much
+#: memory: JAX, one block of states (6 MB) and the resume record (measured: ~1 GiB).
+HUGE_RSS_GIB = 3.0
+HUGE = ["states.count=200000000", 'planning.variants=["actuator"]']
+
+_HUGE_SCRIPT = r"""
+import json, os, resource, sys, time
+t0 = time.perf_counter()
+import jax
+jax.config.update("jax_enable_x64", True)
+if os.environ.get("JAXCABLE_CACHE_DIR"):
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAXCABLE_CACHE_DIR"])
+import numpy as np
+from jaxcable.io.store import chunk_coords, prepare_store, write_chunk
+from jaxcable.io.study_file import load_study
+from jaxcable.studies.engine import study_layout
+from jaxcable.studies.states import state_columns
+out, overrides = sys.argv[1], json.loads(sys.argv[2])
+loaded = load_study(os.path.join("sweeps", "failure_study_small.toml"), overrides)
+layout = study_layout(loaded.spec, loaded.chunk_states)
+opened = prepare_store(layout, out, what="study")
+ready = time.perf_counter() - t0
+# The first and the last chunk's states and coordinates (metrics: their fill values).
+for k in (0, layout.plan.n_chunks - 1):
+    region = layout.plan.region(k)
+    shape = tuple(s.stop - s.start for s in region)
+    values = {n: np.full(shape, v.fill, v.dtype) for n, v in layout.variables.items()}
+    cols = state_columns(loaded.spec.states, region[-1].start, region[-1].stop)
+    values.update({n: cols[n] for n in chunk_coords(layout, k)})
+    write_chunk(out, opened.layout, k, region, values)
+print(json.dumps({"ready_s": ready, "total_s": time.perf_counter() - t0,
+    "rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+    "chunks": layout.plan.n_chunks, "chunk": layout.plan.chunk[-1]}))
+"""
+
+
+def test_a_2e8_state_study_prepares_at_once_in_bounded_memory(tmp_path):
+    """0.3 made every state up front (MemoryError: 23.8 GiB for the quasi-random table); now
+    the store is ready in seconds and each chunk makes and writes its own states."""
+    out = tmp_path / "huge.zarr"
+    run = subprocess.run(
+        [sys.executable, "-c", _HUGE_SCRIPT, str(out), json.dumps(HUGE)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stderr
+    got = json.loads(run.stdout.strip().splitlines()[-1])
+    assert got["ready_s"] < 20 and got["rss_gib"] < HUGE_RSS_GIB, got
+    # The file's 16 states per chunk grow to keep 100,000 chunks (each writes ~100 files).
+    assert (got["chunks"], got["chunk"]) == (100_000, 2000)
+    group = zarr.open_group(str(out), mode="r")
+    spec = load_study(SMALL, ["states.count=4000"]).spec  # the same first rows
+    np.testing.assert_array_equal(group["r_fail"][:2000], spec.states.rows(0, 2000).r_fail)
+    np.testing.assert_array_equal(group["state"][-3:], [199_999_997, 199_999_998, 199_999_999])
+    assert np.isnan(group["r_fail"][2000:4000]).all()  # not computed yet

@@ -156,3 +156,86 @@ def test_shipped_towards_sp_study_loads():
         for k in ("direction", "count", "seed"):
             data["states"].pop(k)
     assert big == mine
+
+
+# --------------------------------------------------------------------------- rows on demand
+
+from jaxcable.studies.states import BLOCK_STATES, quasi_random, state_columns  # noqa: E402
+
+#: Row ranges across the block edge (65,536) and at both ends of a study of 68,000 states.
+_BOUNDS = [(0, 1), (0, 2048), (4095, 6143), (BLOCK_STATES - 1, BLOCK_STATES + 1), (67_999, 68_000)]
+
+
+def _assert_rows_equal(part, whole, rows):
+    for name in ("r_fail", "v_fail", "t_fail", "broken", "sp", "in_workspace"):
+        got, want = np.asarray(getattr(part, name)), np.asarray(getattr(whole, name))[rows]
+        assert got.dtype == want.dtype, name
+        np.testing.assert_array_equal(got, want, err_msg=name)  # bitwise (no tolerance)
+
+
+@pytest.mark.parametrize("region", ["box", "workspace"])
+@pytest.mark.parametrize("sampling", ["quasi", "random"])
+def test_rows_from_the_spec_alone_equal_the_whole_table(paper, sampling, region):
+    """Each chunk's states, made by a fresh object from the spec alone, are bitwise the rows of
+    the whole table, across the block edge; a smaller count gives the first rows."""
+    spec = _sampling(sampling=sampling, region=region, direction="sphere", count=68_000)
+    whole = spec.generate(paper, SP)
+    assert whole.n == 68_000
+    fresh = spec.lazy(paper, SP)  # made again, block by block, in another order
+    for lo, hi in reversed(_BOUNDS):
+        _assert_rows_equal(fresh.rows(lo, hi), whole, slice(lo, hi))
+    idx = np.array([67_999, 3, BLOCK_STATES, 3, 40_000])
+    _assert_rows_equal(fresh.take(idx), whole, idx)
+    small = _sampling(sampling=sampling, region=region, direction="sphere", count=300)
+    _assert_rows_equal(small.generate(paper, SP), whole, slice(0, 300))
+    if region == "box":  # the stream of 0.3 row for row, blocks or not
+        u = (
+            quasi_random(68_000, 8, 7)
+            if sampling == "quasi"
+            else np.random.default_rng([7, 0]).random((68_000, 8))
+        )
+        np.testing.assert_array_equal(whole.r_fail, spec._from_uniform(u, SP)["r_fail"])
+    else:  # blocks draw different candidates: no state twice
+        assert len(np.unique(whole.r_fail, axis=0)) == whole.n
+        assert whole.in_workspace.all()
+
+
+def test_grid_rows_equal_the_whole_grid(paper):
+    grid = _sampling(
+        sampling="grid",
+        x=Interval(-0.2, 2.6, 9),
+        y=Interval(-0.2, 1.8, 7),
+        z=Levels((0.3, 0.5)),
+        speed=Levels((0.0, 0.5)),
+    )
+    whole = grid.generate(paper, SP)
+    assert whole.n == 4 * 2 * 7 * 9 * 2 and 0 < whole.in_workspace.sum() < whole.n
+    for lo, hi in [(0, 1), (5, 77), (whole.n - 3, whole.n)]:
+        _assert_rows_equal(grid.lazy(paper, SP).rows(lo, hi), whole, slice(lo, hi))
+    cols = state_columns(grid.lazy(paper, SP), 5, 77)
+    np.testing.assert_array_equal(cols["state"], np.arange(5, 77))
+    np.testing.assert_array_equal(cols["broken"], whole.broken[5:77] + 1)
+
+
+def test_quasi_blocks_continue_their_own_sequence():
+    a = quasi_random(4096, 8, seed=3, block=5)
+    np.testing.assert_array_equal(quasi_random(10, 8, seed=3, start=100, block=5), a[100:110])
+    assert not np.array_equal(a, quasi_random(4096, 8, seed=3))
+    counts = np.stack([np.histogram(a[:, j], bins=64, range=(0, 1))[0] for j in range(8)])
+    assert np.abs(counts - 64).max() <= 3  # as even as block 0 (test_studies)
+
+
+def test_a_huge_study_is_made_on_demand(paper):
+    """2e8 states: the spec, its checks and fingerprint and the last rows need no table."""
+    spec = _sampling(count=200_000_000)
+    states = spec.lazy(paper, SP)
+    last = states.rows(states.n - 5, states.n)
+    assert last.n == 5 and last.in_workspace.all()
+    assert states.in_workspace.shape == (200_000_000,) and states.in_workspace.strides == (0,)
+    assert states.digest() != _sampling(count=200_000_000, seed=8).lazy(paper, SP).digest()
+    # Pickled (Dask workers, shards) without its blocks, the same rows.
+    import pickle
+
+    again = pickle.loads(pickle.dumps(states))
+    assert len(pickle.dumps(states)) < 100_000
+    _assert_rows_equal(again.rows(states.n - 5, states.n), last, slice(None))

@@ -6,9 +6,14 @@ reads with no warning: its variables, coordinates and attributes are those of th
 ``ds.to_netcdf()`` works too). How it is written:
 
 * **Chunk by chunk.** Zarr chunks are the result's chunks, so each is written exactly once;
-  a resume record (``_jaxcable/chunk_done``, a sub-group that the dataset view does not show)
-  is set after a chunk's data is on disk. Killed at any moment, the same call resumes at the
-  first chunk not recorded, and the finished store is identical to one written in one run.
+  so are coordinates too big to hold whole (a study's per-state ``r_fail``, ``v_fail``, ...,
+  given as :class:`~jaxcable.studies.states.StateColumn`): created empty, chunked like the
+  result along their dimensions, each chunk of them written by the first chunk of its rows
+  (index 0 along the other dimensions: :func:`chunk_coords`), and listed in the resume
+  group's ``coords_per_chunk`` attribute. A resume record (``_jaxcable/chunk_done``, a
+  sub-group that the dataset view does not show) is set after a chunk's data is on disk.
+  Killed at any moment, the same call resumes at the first chunk not recorded, and the
+  finished store is identical to one written in one run.
 * **Verified on resume.** A chunk recorded as done whose data files are missing (deleted,
   or never flushed) is computed again, not trusted.
 * **Consolidated when finished**, so that readers open it in one request and without warning.
@@ -40,6 +45,7 @@ from jaxcable.chunks import Plan, ResultLayout, decode_attr, encode_attrs
 from jaxcable.errors import StoreError
 from jaxcable.maps.dataset import FORMAT as SWEEP_FORMAT
 from jaxcable.studies.engine import FORMAT as STUDY_FORMAT
+from jaxcable.studies.states import StateColumn
 
 __all__ = [
     "StoreReport",
@@ -50,6 +56,7 @@ __all__ = [
     "OpenedStore",
     "prepare_store",
     "write_chunk",
+    "chunk_coords",
     "chunks_done",
     "finish_store",
     "store_lock",
@@ -274,7 +281,22 @@ def _create(path: Path, layout: ResultLayout):
     group = zarr.open_group(str(path), mode="a", zarr_format=3)
     group.attrs.update(encode_attrs(layout.all_attrs()))
     coord_names = []
+    per_chunk = []
     for name, (dims, values, attrs) in layout.coords.items():
+        if isinstance(values, StateColumn):  # written by the chunks (write_chunk)
+            group.create_array(
+                name,
+                shape=values.shape,
+                chunks=_coord_chunks(layout, dims, values.shape),
+                dtype=values.dtype,
+                fill_value=values.fill,
+                dimension_names=list(dims),
+                attributes=encode_attrs(attrs),
+            )
+            per_chunk.append(name)
+            if name not in dims:
+                coord_names.append(name)
+            continue
         values = np.asarray(values)
         if values.dtype.kind in "UO":  # labels: zarr's variable-length strings
             values = values.astype(object)
@@ -302,6 +324,7 @@ def _create(path: Path, layout: ResultLayout):
             attributes=encode_attrs(attrs),
         )
     progress = group.create_group(PROGRESS_GROUP)
+    progress.attrs["coords_per_chunk"] = per_chunk
     progress.create_array(
         "chunk_done",
         shape=(layout.plan.n_chunks,),
@@ -320,6 +343,50 @@ def _writing(arr):
     return arr.with_config({"write_empty_chunks": True})
 
 
+def _coord_chunks(layout: ResultLayout, dims, shape) -> tuple[int, ...]:
+    """A per-chunk coordinate's Zarr chunks: the result's along its dimensions, whole along its
+    own (``axis``)."""
+    chunk = dict(zip(layout.dims, layout.plan.chunk, strict=True))
+    return tuple(chunk.get(d, n) for d, n in zip(dims, shape, strict=True))
+
+
+def chunk_coords(layout: ResultLayout, k: int) -> tuple[str, ...]:
+    r"""The coordinates that chunk ``k`` writes (:func:`write_chunk`): those made chunk by
+    chunk (:class:`~jaxcable.studies.states.StateColumn`) whose rows chunk ``k`` is the first
+    to cover (index 0 along every dimension they do not have), so that each of their Zarr
+    chunks has one writer."""
+    idx = dict(zip(layout.dims, np.unravel_index(k, layout.plan.grid), strict=True))
+    return tuple(
+        name
+        for name, (dims, values, _) in layout.coords.items()
+        if isinstance(values, StateColumn)
+        and all(int(i) == 0 for d, i in idx.items() if d not in dims)
+    )
+
+
+def _coords_per_chunk(group) -> frozenset[str]:
+    """The coordinates this store's chunks write (none in a store of 0.3: written whole)."""
+    return frozenset(group[PROGRESS_GROUP].attrs.get("coords_per_chunk", ()))
+
+
+def _read_done(path: Path, arr) -> np.ndarray:
+    r"""The resume record ``arr`` of the store at ``path`` as bools, read from its files: one
+    per done chunk (:func:`write_chunk` writes True, one Zarr chunk per result chunk; nothing
+    writes False), so that a fresh record of 10^5 chunks reads at once (Zarr asks for every
+    absent chunk: ~0.2 ms each)."""
+    n = int(arr.shape[0])
+    if tuple(arr.chunks) != (1,):
+        return np.asarray(arr[...], bool)
+    try:
+        names = os.listdir(Path(path) / PROGRESS_GROUP / "chunk_done" / "c")
+    except FileNotFoundError:
+        names = []
+    done = np.zeros(n, bool)
+    idx = [int(name) for name in names if name.isdigit()]
+    done[[i for i in idx if i < n]] = True
+    return done
+
+
 def _consolidate(path: Path) -> None:
     """Consolidate a finished store's metadata (one read opens it; xarray opens it without the
     warning it gives for unconsolidated stores)."""
@@ -335,11 +402,20 @@ def _consolidate(path: Path) -> None:
         zarr.consolidate_metadata(str(path))
 
 
-def _chunk_present(path: Path, layout: ResultLayout, k: int) -> bool:
-    """Whether every variable's file of chunk ``k`` exists (Zarr v3 default chunk keys)."""
+def _chunk_present(path: Path, layout: ResultLayout, k: int, per_chunk=frozenset()) -> bool:
+    """Whether every variable's file of chunk ``k`` exists (Zarr v3 default chunk keys), and
+    those of the coordinates it writes."""
     idx = np.unravel_index(k, layout.plan.grid)
     key = "/".join(["c", *(str(int(i)) for i in idx)])
-    return all((path / name / key).is_file() for name in layout.variables)
+    if not all((path / name / key).is_file() for name in layout.variables):
+        return False
+    at = dict(zip(layout.dims, idx, strict=True))
+    for name in set(chunk_coords(layout, k)) & per_chunk:
+        dims = layout.coords[name][0]
+        ckey = "/".join(["c", *(str(int(at.get(d, 0))) for d in dims)])
+        if not (path / name / ckey).is_file():
+            return False
+    return True
 
 
 def _open_existing(path: Path, layout: ResultLayout, what: str):
@@ -408,10 +484,11 @@ def prepare_store(
         path.mkdir(parents=True, exist_ok=True)
         group = _create(path, layout)
         done_arr = group[PROGRESS_GROUP]["chunk_done"]
-    done = np.asarray(done_arr[...], bool)
+    done = _read_done(path, done_arr)
+    per_chunk = _coords_per_chunk(group)
     repaired = 0
     for k in np.flatnonzero(done):
-        if not _chunk_present(path, layout, int(k)):
+        if not _chunk_present(path, layout, int(k), per_chunk):
             done[k] = False
             repaired += 1
     todo = tuple(int(k) for k in np.flatnonzero(~done))
@@ -419,15 +496,24 @@ def prepare_store(
 
 
 def write_chunk(path: str | Path, layout: ResultLayout, k: int, region, values: dict) -> None:
-    r"""Write chunk ``k`` (``values``: variable -> array of the region's shape) into the store
-    at ``path``, then record it done. Any process may call it for its own chunks (each chunk is
-    its own Zarr chunk in every variable and in the resume record, so writers never share a
-    file)."""
+    r"""Write chunk ``k`` (``values``: variable -> array of the region's shape, and the rows of
+    the coordinates it writes, :func:`chunk_coords`) into the store at ``path``, then record it
+    done. Any process may call it for its own chunks (each chunk is its own Zarr chunk in every
+    variable, coordinate written and the resume record, so writers never share a file).
+    Coordinates the store holds whole (stores of 0.3) are not written again."""
     import zarr
 
     group = zarr.open_group(str(path), mode="r+")
+    own = set(chunk_coords(layout, k)) & _coords_per_chunk(group)
+    at = dict(zip(layout.dims, region, strict=True))
     for name, value in values.items():
-        _writing(group[name])[region] = value
+        if name in layout.variables:
+            _writing(group[name])[region] = value
+        elif name in own:
+            index = tuple(at.get(d, slice(None)) for d in layout.coords[name][0])
+            _writing(group[name])[index] = value
+        elif name not in layout.coords:
+            raise StoreError(f"{path}: chunk {k} gives {name!r}, not part of this result")
     _writing(group[PROGRESS_GROUP]["chunk_done"])[k] = True  # only after the data is on disk
 
 
@@ -436,7 +522,7 @@ def chunks_done(path: str | Path) -> np.ndarray:
     import zarr
 
     group = zarr.open_group(str(path), mode="r")
-    return np.asarray(group[PROGRESS_GROUP]["chunk_done"][...], bool)
+    return _read_done(Path(path), group[PROGRESS_GROUP]["chunk_done"])
 
 
 def finish_store(path: str | Path) -> bool:
@@ -468,7 +554,7 @@ def open_result(path: str | Path, fmt: str, what: str, *, require_complete: bool
         raise StoreError(f"{path}: a {found} store, not a {fmt} store")
     try:
         group = zarr.open_group(str(path), mode="r")
-        done = np.asarray(group[PROGRESS_GROUP]["chunk_done"][...], bool)
+        done = _read_done(path, group[PROGRESS_GROUP]["chunk_done"])
     except Exception as err:  # noqa: BLE001 - a damaged store is one clear error
         raise StoreError(f"{path}: a damaged jaxcable store ({type(err).__name__})") from None
     complete = bool(done.all())

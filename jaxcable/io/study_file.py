@@ -72,10 +72,18 @@ _STATE_KEYS = (
 _DIRECTION_TEXT = ", ".join(f'"{d}"' for d in DIRECTIONS)
 
 
+#: At most this many chunks per planning variant (and parameter value) from ``[run]
+#: chunk_states``: each chunk writes ~100 files and costs the run layer a little Python, so a
+#: file's small chunks (16 states: quick first results) grow with ``states.count`` (10^8
+#: states in chunks of 16 would be 10^9 files); ``--chunk-states`` sets them exactly.
+MAX_CHUNKS_PER_VARIANT = 100_000
+
+
 @dataclasses.dataclass(frozen=True)
 class StudyFile:
     r"""A parsed study file: the :class:`~jaxcable.studies.StudySpec`, the sampling that made
-    its states, and the number of states per chunk (``[run] chunk_states``)."""
+    its states, and the number of states per chunk (``[run] chunk_states``, raised where the
+    study would have more than :data:`MAX_CHUNKS_PER_VARIANT` chunks per variant)."""
 
     spec: StudySpec
     sampling: StateSampling
@@ -233,7 +241,7 @@ def study_from_dict(
     run = table(data, "run", ("chunk_states",), source)
     chunk = as_int(run, "chunk_states", source, ("run",)) if "chunk_states" in run else None
     try:
-        states = sampling.generate(robot, sp)
+        states = sampling.lazy(robot, sp)
     except InputError as err:
         raise source.wrap(err, ("states",), {"sp": ("safe_pose",)}) from None
     sp_key = "position" if "position" in data.get("safe_pose", {}) else "height"
@@ -260,7 +268,8 @@ def study_from_dict(
         )
     except InputError as err:
         raise source.wrap(err, (), keymap) from None
-    return StudyFile(spec=spec, sampling=sampling, chunk_states=chunk or DEFAULT_CHUNK_STATES)
+    chunk = max(chunk or DEFAULT_CHUNK_STATES, -(-spec.states.n // MAX_CHUNKS_PER_VARIANT))
+    return StudyFile(spec=spec, sampling=sampling, chunk_states=chunk)
 
 
 def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> StudyFile:

@@ -13,13 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from jaxcable.errors import StoreError
-from jaxcable.io.store import StoreReport, write_group
+from jaxcable.io.store import StoreReport, chunk_coords, write_group
 from jaxcable.maps.dataset import sweep_layout
 from jaxcable.maps.engine import DEFAULT_CHUNK_ITEMS, iter_chunks
 from jaxcable.maps.spec import SweepSpec
 from jaxcable.runs.engine import DaskTarget, run_chunks
 from jaxcable.studies.engine import iter_study_chunks, study_layout
 from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, StudySpec
+from jaxcable.studies.states import state_columns
 
 __all__ = ["run_sweep", "run_study", "keep_trajectories", "SweepChunks", "StudyChunks"]
 
@@ -61,12 +62,21 @@ class SweepChunks:
 
 @dataclasses.dataclass(frozen=True)
 class StudyChunks(SweepChunks):
-    """The chunks of a failure study (:func:`jaxcable.studies.engine.iter_study_chunks`)."""
+    """The chunks of a failure study (:func:`jaxcable.studies.engine.iter_study_chunks`), each
+    with the rows of the per-state coordinates it writes
+    (:func:`jaxcable.io.store.chunk_coords`: the states are made chunk by chunk, never whole)."""
 
     spec: StudySpec
 
     def iter_chunks(self, layout, todo):
-        return iter_study_chunks(self.spec, layout.plan, list(todo), devices=self.devices)
+        chunks = iter_study_chunks(self.spec, layout.plan, list(todo), devices=self.devices)
+        for k, region, values in chunks:
+            names = chunk_coords(layout, k)
+            if names:
+                rows = region[-1]
+                coords = state_columns(self.spec.states, rows.start, rows.stop)
+                values = {**values, **{name: coords[name] for name in names}}
+            yield k, region, values
 
 
 def run_sweep(

@@ -1,7 +1,8 @@
 r"""What a failure study evaluates: :class:`StudySpec`.
 
 A study rolls out the recovery (:func:`jaxcable.recovery.rollout.rollout`) for many failure
-states (:class:`~jaxcable.studies.states.FailureStates`), for each planning variant
+states (:class:`~jaxcable.studies.states.FailureStates`, or
+:class:`~jaxcable.studies.states.SampledStates` made chunk by chunk), for each planning variant
 (:data:`jaxcable.recovery.types.PLANNING`: ``actuator``, ``no_actuator``, ``iterative``) and
 for each value of extra parameter dimensions (any robot float, or any float of the strategy's
 :class:`~jaxcable.recovery.Settings`). Dimensions, in this order: one per parameter,
@@ -22,7 +23,7 @@ from jaxcable.limits.workspace import static_equilibrium
 from jaxcable.model.robot import CableRobot, check_in_frame
 from jaxcable.recovery.types import PLANNING, Settings, planning_settings
 from jaxcable.recovery.validate import check_robot_supported
-from jaxcable.studies.states import FailureStates
+from jaxcable.studies.states import BLOCK_STATES, FailureStates, SampledStates
 
 __all__ = ["StudySpec", "ROBOT_PARAMS", "SETTINGS_PARAMS", "PARAM_UNITS", "DEFAULT_CHUNK_STATES"]
 
@@ -61,7 +62,8 @@ class StudySpec:
 
     Attributes:
         robot: the robot (concrete leaves; a 4-cable robot: :func:`check_robot_supported`).
-        states: the failure states.
+        states: the failure states: a table (:class:`FailureStates`) or made on demand
+            (:class:`SampledStates`: the spec checks them without making them).
         settings: the strategy and simulation settings (the planning variant's static fields
             are set per variant).
         planning: the planning variants (the ``planning`` dimension).
@@ -71,7 +73,7 @@ class StudySpec:
     """
 
     robot: CableRobot
-    states: FailureStates
+    states: FailureStates | SampledStates
     settings: Settings
     planning: tuple[str, ...] = ("actuator", "no_actuator", "iterative")
     params: tuple[Axis, ...] = ()
@@ -93,7 +95,7 @@ class StudySpec:
                 raise InputError(
                     f"planning: expected some of {list(PLANNING)}, got {p!r}", field="planning"
                 )
-        broken = np.asarray(self.states.broken)
+        broken = np.asarray(self.states.cables)
         if np.any((broken < 0) | (broken >= m)):
             raise InputError(
                 f"broken: expected cables 1..{m} (1-based), got "
@@ -109,10 +111,11 @@ class StudySpec:
                     fix="choose a safe pose inside it",
                     field="sp",
                 )
-        if float(np.max(self.states.t_fail)) >= self.settings.duration:
+        # Sampled states: the time range's maximum (the latest time they can take).
+        if self.states.latest_failure >= self.settings.duration:
             raise InputError(
                 f"duration: the simulation ({self.settings.duration:g} s) must last longer than "
-                f"the latest failure time ({float(np.max(self.states.t_fail)):g} s)",
+                f"the latest failure time ({self.states.latest_failure:g} s)",
                 field="duration",
             )
         names = [p.name for p in self.params]
@@ -174,8 +177,13 @@ class StudySpec:
                 default=str,
             ).encode()
         )
-        for f in dataclasses.fields(self.states):
-            add(getattr(self.states, f.name))
+        if isinstance(self.states, SampledStates) and self.states.n > BLOCK_STATES:
+            # Too many to make just to hash them: what determines them instead.
+            h.update(self.states.digest().encode())
+        else:
+            # The states' values (as 0.3: the stores of studies of one block stay resumable).
+            for f in dataclasses.fields(FailureStates):
+                add(getattr(self.states, f.name))
         for p in self.params:
             h.update(p.name.encode())
             add(p.values)

@@ -18,14 +18,36 @@ r"""Failure states for a study: where, how fast, which cable and when the failur
   trivial and a study isolates the straight line (a state exactly at its SP does not move);
   or fixed unit vectors);
 * the broken cable(s) (0-based here; files say 1-based) and the failure time.
+
+**Index-addressable.** :meth:`StateSampling.lazy` gives :class:`SampledStates`: the states of
+rows ``[i, j)`` computed from the spec alone (:meth:`SampledStates.rows`), bitwise equal to rows
+``i:j`` of the whole table (:meth:`StateSampling.generate`), so that a study of any size starts
+at once and each chunk makes its own states:
+
+* a box region (and every grid) is addressable as it is: the quasi row ``k`` is the sequence's
+  ``k``-th point, the random row ``k`` the ``k``-th 8 numbers of the seed's stream (PCG64 jumps
+  there: ``advance``), the grid row ``k`` the ``k``-th point of the product (C order);
+* rejection makes a row depend on the rows before it, so the rows inside the nominal workspace
+  are made in **blocks** of :data:`BLOCK_STATES` rows: block ``b`` holds rows
+  ``[b B, (b + 1) B)``, the first candidates of its own stream that lie inside (quasi: the
+  sequence from index ``b 2^32``, its shift computed exactly; random: the stream of
+  ``SeedSequence([seed, 0], spawn_key=(b,))``). Block 0 is the stream of 0.3 (the sequence
+  from 0; ``default_rng([seed, 0])``), so a study of up to :data:`BLOCK_STATES` states keeps the
+  states of 0.3, and the states of a smaller ``count`` are the first rows of a larger one.
+  Candidates are tested in rounds of :data:`ROUND_STATES` at fixed offsets in their block (one
+  compiled shape; each candidate's verdict computed in the same batch whoever asks).
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import json
+from fractions import Fraction
 
 import numpy as np
 
+from jaxcable.chunks import array_hasher
 from jaxcable.errors import InputError
 from jaxcable.limits.api import accel_limits
 from jaxcable.model.robot import CableRobot, frame_bounds
@@ -33,6 +55,12 @@ from jaxcable.recovery.types import FailureCase
 
 __all__ = [
     "FailureStates",
+    "SampledStates",
+    "StateColumn",
+    "state_columns",
+    "state_coords",
+    "BLOCK_STATES",
+    "ROUND_STATES",
     "Interval",
     "Levels",
     "StateSampling",
@@ -45,6 +73,20 @@ __all__ = [
 
 SAMPLINGS = ("quasi", "random", "grid")
 DIRECTIONS = ("sphere", "horizontal", "towards_sp")
+#: Rows per block of :class:`SampledStates` (the unit in which states are made; the rows inside
+#: the nominal workspace: the first candidates of the block's own stream). 2^16: every quasi
+#: study of up to 65,536 states keeps the states of 0.3; a block is ~6 MB.
+BLOCK_STATES = 2**16
+#: Candidates per workspace test: one compiled shape (each new shape costs ~7 s of XLA:CPU
+#: compilation; 16,384 candidates take ~0.05 s to test once compiled).
+ROUND_STATES = 2**14
+#: Block ``b`` of a quasi study draws the R-sequence from index ``b * 2^32`` (no block needs
+#: 2^32 candidates, so blocks never share a point).
+_QUASI_STRIDE = 2**32
+#: A block gives up after this many candidates per state it needs (0.3: 40 rounds of 2 n).
+_CANDIDATES_PER_STATE = 80
+#: The fingerprint tag of the block scheme (a change of scheme changes every big study).
+_SCHEME = f"blocks/1:{BLOCK_STATES}:{ROUND_STATES}:{_QUASI_STRIDE}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,6 +130,16 @@ class FailureStates:
     @property
     def n(self) -> int:
         return int(np.shape(self.t_fail)[0])
+
+    @property
+    def latest_failure(self) -> float:
+        """The latest failure time [s]."""
+        return float(np.max(self.t_fail))
+
+    @property
+    def cables(self) -> np.ndarray:
+        """The broken cables the states take (0-based)."""
+        return np.unique(np.asarray(self.broken))
 
     def take(self, idx) -> FailureStates:
         """The states at indices ``idx``."""
@@ -158,13 +210,20 @@ def _phi(d: int) -> float:
     return x
 
 
-def quasi_random(n: int, dims: int, seed: int, start: int = 0) -> np.ndarray:
+def quasi_random(n: int, dims: int, seed: int, start: int = 0, *, block: int = 0) -> np.ndarray:
     r"""``(n, dims)`` points in ``[0, 1)``: the additive recurrence ``frac(s + k alpha)``,
     ``k = start .. start + n - 1``, with ``alpha_j = phi_d^-(j+1)`` (Roberts' low-discrepancy
-    sequence) and a random shift ``s`` drawn from ``seed``."""
+    sequence) and a random shift ``s`` drawn from ``seed``.
+
+    ``block``: the sequence from index ``block * 2^32`` on (``k`` counted from there): the shift
+    becomes ``frac(s + frac(block 2^32 alpha))``, the second term exact (``alpha`` is a binary
+    fraction; float64 products ``k alpha`` would lose ~3 digits at ``k ~ 10^13``)."""
     phi = _phi(dims)
     alpha = np.array([phi ** -(j + 1) for j in range(dims)])
     shift = np.random.default_rng(seed).random(dims)
+    if block:
+        offset = [float((Fraction(float(a)) * (block * _QUASI_STRIDE)) % 1) for a in alpha]
+        shift = np.mod(shift + np.asarray(offset), 1.0)
     k = np.arange(start, start + n, dtype=float)[:, None]
     return np.mod(shift[None, :] + k * alpha[None, :], 1.0)
 
@@ -295,7 +354,9 @@ class StateSampling:
         v = self.speed.sample(u[:, 3])[:, None] * self._directions(u[:, 4], u[:, 5], r, sp)
         return {"r_fail": r, "v_fail": v, "t_fail": self.time.sample(u[:, 6]), "broken": broken}
 
-    def _grid(self, sp_of: dict) -> dict[str, np.ndarray]:
+    def _grid_axes(self) -> tuple[list[np.ndarray], np.ndarray, bool]:
+        """The grid's axes (C order: cable, z, y, x, speed, direction, time), its unit
+        directions and whether they follow from ``r`` and the SP (``towards_sp``)."""
         to_sp = isinstance(self.direction, str) and self.direction == "towards_sp"
         if isinstance(self.direction, str) and not to_sp:
             raise InputError(
@@ -317,71 +378,391 @@ class StateSampling:
             np.arange(len(dirs)),
             self.time.levels(),
         ]
-        mesh = np.meshgrid(*axes, indexing="ij")
-        b, z, y, x, s, di, t = (m.ravel() for m in mesh)
+        return axes, dirs, to_sp
+
+    def _grid(self, sp_of: dict, start: int, stop: int) -> dict[str, np.ndarray]:
+        """Rows ``[start, stop)`` of the grid: the product of the levels in C order."""
+        axes, dirs, to_sp = self._grid_axes()
+        idx = np.unravel_index(np.arange(start, stop), [len(a) for a in axes])
+        b, z, y, x, s, di, t = (a[i] for a, i in zip(axes, idx, strict=True))
         r = np.stack([x, y, z], -1)
         b = b.astype(int)
         d = towards(r, _sp_per_state(sp_of, b)) if to_sp else dirs[di.astype(int)]
         return {"r_fail": r, "v_fail": s[:, None] * d, "t_fail": t, "broken": b}
 
+    @property
+    def n_states(self) -> int:
+        """The number of states: ``count``, or the grid's number of points."""
+        if self.sampling != "grid":
+            return self.count
+        axes, _, _ = self._grid_axes()
+        return int(np.prod([len(a) for a in axes]))
+
+    def _uniforms(self, block: int, start: int, size: int) -> np.ndarray:
+        r"""``(size, 8)`` uniforms of candidates ``start ..`` of ``block``'s stream (block 0:
+        the stream of 0.3, whose candidate ``k`` is row ``k`` of a box study)."""
+        if self.sampling == "quasi":
+            return quasi_random(size, 8, self.seed, start, block=block)
+        # One float64 takes one PCG64 output: candidate k starts 8 k outputs in.
+        key = np.random.SeedSequence([self.seed, 0], spawn_key=(block,) if block else ())
+        gen = np.random.Generator(np.random.PCG64(key))
+        gen.bit_generator.advance(8 * start)
+        return gen.random((size, 8))
+
+    def lazy(self, robot: CableRobot, sp_of: dict[int, np.ndarray]) -> SampledStates:
+        r"""The states for ``robot``, made on demand (:class:`SampledStates`, rows from the
+        spec alone); ``sp_of`` maps each broken cable (0-based) to its safe pose ``(3,)``."""
+        return SampledStates(self, robot, sp_of)
+
     def generate(self, robot: CableRobot, sp_of: dict[int, np.ndarray]) -> FailureStates:
-        r"""The states for ``robot``; ``sp_of`` maps each broken cable (0-based) to its safe
-        pose ``(3,)``."""
-        missing = sorted(set(self.broken) - set(sp_of))
+        r"""All the states for ``robot`` at once (``self.lazy(robot, sp_of).table()``); ``sp_of``
+        maps each broken cable (0-based) to its safe pose ``(3,)``."""
+        return self.lazy(robot, sp_of).table()
+
+
+_FIELDS = tuple(f.name for f in dataclasses.fields(FailureStates))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SampledStates:
+    r"""The states of a :class:`StateSampling` for one robot, made block by block on demand
+    (see the module docstring): :meth:`rows` and :meth:`take` give a :class:`FailureStates`
+    of the rows asked for, computed from the spec alone (a few recent blocks are kept);
+    :attr:`n` and the checks need no states. The array attributes (``r_fail``, ...) and
+    :meth:`cases` make the whole table (for small studies: tuning, in-memory runs);
+    ``in_workspace`` of a quasi or random study is all True (a read-only view, no table).
+    Pickles without its cache."""
+
+    sampling: StateSampling
+    robot: CableRobot | None
+    sp_of: dict
+
+    def __post_init__(self):
+        import jax
+
+        missing = sorted(set(self.sampling.broken) - set(self.sp_of))
         if missing:
             raise InputError(
                 f"sp: no safe pose for broken cable(s) {[b + 1 for b in missing]} (1-based)",
                 field="sp",
             )
-        if self.sampling == "grid":
-            vals = self._grid(sp_of)
-            if self.region == "workspace":
-                ok = in_nominal_workspace(robot, vals["r_fail"], vals["v_fail"])
-            else:
-                ok = np.ones(len(vals["t_fail"]), bool)
+        if self.sampling.sampling == "grid":
+            self.sampling._grid_axes()  # a grid's direction rule, checked now
+        sp_of = {int(b): np.asarray(p, float) for b, p in self.sp_of.items()}
+        object.__setattr__(self, "sp_of", sp_of)
+        # Host arrays: the robot travels to workers as NumPy (see jaxcable.runs.results).
+        object.__setattr__(self, "robot", jax.tree_util.tree_map(np.asarray, self.robot))
+        object.__setattr__(self, "_n", self.sampling.n_states)
+        self._reset()
+        if self.sampling.sampling != "grid" and self.sampling.region == "workspace":
+            self._block(0)  # too few states inside the workspace: an error now, not mid-run
+
+    def _reset(self):
+        import threading
+
+        object.__setattr__(self, "_blocks", collections.OrderedDict())
+        object.__setattr__(self, "_lock", threading.Lock())
+        object.__setattr__(self, "_table", None)
+
+    def __getstate__(self):
+        return {"sampling": self.sampling, "robot": self.robot, "sp_of": self.sp_of}
+
+    def __setstate__(self, state):
+        for key, value in state.items():
+            object.__setattr__(self, key, value)
+        object.__setattr__(self, "_n", self.sampling.n_states)
+        self._reset()
+
+    @property
+    def n(self) -> int:
+        return self._n
+
+    @property
+    def latest_failure(self) -> float:
+        """The latest failure time the sampling can give [s] (its time range's maximum)."""
+        t = self.sampling.time
+        return float(np.max(t.levels())) if isinstance(t, Levels) else float(t.hi)
+
+    @property
+    def cables(self) -> np.ndarray:
+        """The broken cables the states take (0-based)."""
+        return np.asarray(self.sampling.broken)
+
+    #: Blocks kept (a chunk may straddle two; the engine looks one chunk ahead).
+    _KEEP = 3
+
+    def _block(self, b: int) -> dict[str, np.ndarray]:
+        """The arrays of block ``b``: rows ``[b B, min((b + 1) B, n))``."""
+        with self._lock:
+            if b in self._blocks:
+                self._blocks.move_to_end(b)
+                return self._blocks[b]
+        lo = b * BLOCK_STATES
+        hi = min(lo + BLOCK_STATES, self.n)
+        smp = self.sampling
+        if smp.sampling == "grid":
+            vals = smp._grid(self.sp_of, lo, hi)
+            ok = self._grid_in_workspace(vals) if smp.region == "workspace" else None
+        elif smp.region == "box":
+            vals = smp._from_uniform(smp._uniforms(0, lo, hi - lo), self.sp_of)
+            ok = None
         else:
-            vals, ok = self._sampled(robot, sp_of)
+            vals = self._accepted(b, hi - lo)
+            ok = None
         broken = np.asarray(vals["broken"], np.int64)
-        sp = _sp_per_state(sp_of, broken)
-        return FailureStates(
-            r_fail=vals["r_fail"],
-            v_fail=vals["v_fail"],
-            t_fail=np.asarray(vals["t_fail"], float),
-            broken=broken,
-            sp=sp,
-            in_workspace=ok,
-        )
+        block = {
+            "r_fail": vals["r_fail"],
+            "v_fail": vals["v_fail"],
+            "t_fail": np.asarray(vals["t_fail"], float),
+            "broken": broken,
+            "sp": _sp_per_state(self.sp_of, broken),
+            "in_workspace": np.ones(hi - lo, bool) if ok is None else ok,
+        }
+        with self._lock:
+            self._blocks[b] = block
+            while len(self._blocks) > self._KEEP:
+                self._blocks.popitem(last=False)
+        return block
 
-    def _sampled(self, robot, sp_of):
-        n = self.count
-        dims = 8
-
-        def draw(start, size):
-            if self.sampling == "quasi":
-                return quasi_random(size, dims, self.seed, start)
-            rng = np.random.default_rng([self.seed, start])
-            return rng.random((size, dims))
-
-        if self.region == "box":
-            vals = self._from_uniform(draw(0, n), sp_of)
-            return vals, np.ones(n, bool)
-        # Rejection in sequence order: the first n candidates inside the nominal workspace.
+    def _accepted(self, b: int, q: int) -> dict[str, np.ndarray]:
+        """The first ``q`` candidates of block ``b``'s stream inside the nominal workspace,
+        tested in rounds of :data:`ROUND_STATES` at fixed offsets."""
+        smp = self.sampling
+        rounds = max(1, -(-_CANDIDATES_PER_STATE * q // ROUND_STATES))
         kept: list[dict] = []
-        have, start, size = 0, 0, max(2 * n, 256)
-        for _ in range(40):
-            vals = self._from_uniform(draw(start, size), sp_of)
-            ok = in_nominal_workspace(robot, vals["r_fail"], vals["v_fail"])
+        have = 0
+        for r in range(rounds):
+            vals = smp._from_uniform(smp._uniforms(b, r * ROUND_STATES, ROUND_STATES), self.sp_of)
+            ok = in_nominal_workspace(self.robot, vals["r_fail"], vals["v_fail"])
             kept.append({k: v[ok] for k, v in vals.items()})
             have += int(ok.sum())
-            start += size
-            if have >= n:
-                break
-        if have < n:
-            raise InputError(
-                f"region: only {have} of {start} sampled states lie in the robot's nominal "
-                f"workspace; the box or the speeds leave too few to draw {n}",
-                fix="widen the box, lower the speeds or use region = 'box'",
-                field="region",
+            if have >= q:
+                return {k: np.concatenate([d[k] for d in kept])[:q] for k in kept[0]}
+        rows = f" (rows {b * BLOCK_STATES:,} on)" if b else ""
+        raise InputError(
+            f"region: only {have} of {rounds * ROUND_STATES} sampled states lie in the robot's "
+            f"nominal workspace{rows}; the box or the speeds leave too few to draw {q}",
+            fix="widen the box, lower the speeds or use region = 'box'",
+            field="region",
+        )
+
+    def _grid_in_workspace(self, vals) -> np.ndarray:
+        """The workspace test of a grid block in windows of :data:`ROUND_STATES` rows (at fixed
+        offsets: blocks start at multiples of it; the last window padded with its last row)."""
+        r, v = vals["r_fail"], vals["v_fail"]
+        ok = np.empty(len(r), bool)
+        for w in range(0, len(r), ROUND_STATES):
+            rw, vw = r[w : w + ROUND_STATES], v[w : w + ROUND_STATES]
+            pad = ((0, ROUND_STATES - len(rw)), (0, 0))
+            res = in_nominal_workspace(
+                self.robot, np.pad(rw, pad, mode="edge"), np.pad(vw, pad, mode="edge")
             )
-        vals = {k: np.concatenate([d[k] for d in kept])[:n] for k in kept[0]}
-        return vals, np.ones(n, bool)
+            ok[w : w + len(rw)] = np.asarray(res)[: len(rw)]
+        return ok
+
+    def take(self, idx) -> FailureStates:
+        """The states at indices ``idx`` (integers, negative from the end, or a mask)."""
+        idx = np.asarray(idx)
+        if idx.dtype == bool:
+            if idx.shape != (self.n,):
+                raise IndexError(f"a mask of {idx.shape} for {self.n} states")
+            idx = np.flatnonzero(idx)
+        idx = np.where(idx < 0, idx + self.n, idx).astype(np.int64).reshape(-1)
+        if np.any((idx < 0) | (idx >= self.n)):
+            raise IndexError(f"state indices out of range for {self.n} states")
+        out: dict[str, np.ndarray] = {}
+        blocks = idx // BLOCK_STATES
+        for b in np.unique(blocks):
+            sel = blocks == b
+            block = self._block(int(b))
+            local = idx[sel] - int(b) * BLOCK_STATES
+            for name, arr in block.items():
+                if name not in out:
+                    out[name] = np.empty((len(idx), *arr.shape[1:]), arr.dtype)
+                out[name][sel] = arr[local]
+        if not out:  # no rows: FailureStates says so
+            return FailureStates(**{k: np.zeros((0,)) for k in _FIELDS})
+        return FailureStates(**out)
+
+    def rows(self, start: int, stop: int) -> FailureStates:
+        """The states of rows ``[start, stop)``."""
+        return self.take(np.arange(start, stop))
+
+    def table(self) -> FailureStates:
+        """All the states (kept once made): the table of :meth:`StateSampling.generate`."""
+        if self._table is None:
+            object.__setattr__(self, "_table", self.rows(0, self.n))
+        return self._table
+
+    @property
+    def r_fail(self) -> np.ndarray:
+        return self.table().r_fail
+
+    @property
+    def v_fail(self) -> np.ndarray:
+        return self.table().v_fail
+
+    @property
+    def t_fail(self) -> np.ndarray:
+        return self.table().t_fail
+
+    @property
+    def broken(self) -> np.ndarray:
+        return self.table().broken
+
+    @property
+    def sp(self) -> np.ndarray:
+        return self.table().sp
+
+    @property
+    def in_workspace(self) -> np.ndarray:
+        if self.sampling.sampling != "grid" or self.sampling.region == "box":
+            return np.broadcast_to(np.True_, (self.n,))
+        return self.table().in_workspace
+
+    def cases(self, dtype=None) -> FailureCase:
+        return self.table().cases(dtype)
+
+    def digest(self) -> str:
+        """SHA-256 of what determines the states: the sampling, the scheme, the safe poses and
+        the robot (the fingerprint of a study too big to hash its states)."""
+        smp = self.sampling
+
+        def quantity(q):
+            if isinstance(q, Interval):
+                return {"lo": float(q.lo), "hi": float(q.hi), "num": int(q.num)}
+            return {"levels": [float(v) for v in q.values]}
+
+        direction = smp.direction
+        if not isinstance(direction, str):
+            direction = np.asarray(direction, float).tolist()
+        definition = {
+            "scheme": _SCHEME,
+            **{k: quantity(getattr(smp, k)) for k in ("x", "y", "z", "speed", "time")},
+            "direction": direction,
+            "broken": [int(b) for b in smp.broken],
+            "sampling": smp.sampling,
+            "count": int(smp.count),
+            "seed": int(smp.seed),
+            "region": smp.region,
+            "n": self.n,
+        }
+        h, add = array_hasher()
+        h.update(json.dumps(definition, sort_keys=True).encode())
+        for b in sorted(self.sp_of):
+            h.update(str(b).encode())
+            add(self.sp_of[b])
+        if self.robot is not None:
+            import jax
+
+            for leaf in jax.tree_util.tree_leaves(self.robot):
+                add(leaf)
+        return h.hexdigest()
+
+
+# --------------------------------------------------------------------------- store coordinates
+
+#: The per-state coordinates of a study: name -> (dims, dtype, fill, attrs). The fill is what a
+#: store's chunk not yet computed reads as.
+STATE_COORDS = {
+    "state": (("state",), np.dtype(np.int64), -1, {"long_name": "failure state index"}),
+    "r_fail": (
+        ("state", "axis"),
+        np.dtype(float),
+        np.nan,
+        {"units": "m", "long_name": "position at the failure"},
+    ),
+    "v_fail": (
+        ("state", "axis"),
+        np.dtype(float),
+        np.nan,
+        {"units": "m/s", "long_name": "velocity at the failure"},
+    ),
+    "t_fail": (("state",), np.dtype(float), np.nan, {"units": "s", "long_name": "failure time"}),
+    "broken": (("state",), np.dtype(np.int32), 0, {"long_name": "broken cable (1-based)"}),
+    "sp": (("state", "axis"), np.dtype(float), np.nan, {"units": "m", "long_name": "safe pose"}),
+    "in_workspace": (
+        ("state",),
+        np.dtype(bool),
+        False,
+        {"long_name": "in the nominal (4-cable) workspace"},
+    ),
+}
+
+
+def state_columns(states, start: int, stop: int) -> dict[str, np.ndarray]:
+    r"""The per-state coordinates (:data:`STATE_COORDS`) of rows ``[start, stop)`` of
+    ``states`` (:class:`FailureStates` or :class:`SampledStates`), as a store holds them:
+    ``state`` the row index, ``broken`` 1-based ``int32``."""
+    if isinstance(states, SampledStates):
+        st = states.rows(start, stop)
+    else:
+        st = states.take(slice(start, stop))
+    return {
+        "state": np.arange(start, stop, dtype=np.int64),
+        "r_fail": np.asarray(st.r_fail, float),
+        "v_fail": np.asarray(st.v_fail, float),
+        "t_fail": np.asarray(st.t_fail, float),
+        "broken": np.asarray(st.broken, np.int32) + 1,
+        "sp": np.asarray(st.sp, float),
+        "in_workspace": np.asarray(st.in_workspace, bool),
+    }
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class StateColumn:
+    r"""A per-state coordinate of :class:`SampledStates` that no one holds whole: a store
+    creates it empty (its fill) and each chunk writes its rows (:meth:`rows`);
+    ``np.asarray`` makes it whole (in-memory results)."""
+
+    states: SampledStates
+    name: str
+
+    @property
+    def dims(self) -> tuple[str, ...]:
+        return STATE_COORDS[self.name][0]
+
+    @property
+    def dtype(self) -> np.dtype:
+        return STATE_COORDS[self.name][1]
+
+    @property
+    def fill(self):
+        return STATE_COORDS[self.name][2]
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return (self.states.n, 3) if len(self.dims) == 2 else (self.states.n,)
+
+    @property
+    def ndim(self) -> int:
+        return len(self.shape)
+
+    def __len__(self) -> int:
+        return self.states.n
+
+    def rows(self, start: int, stop: int) -> np.ndarray:
+        return state_columns(self.states, start, stop)[self.name]
+
+    def __array__(self, dtype=None, copy=None):
+        whole = self.rows(0, self.states.n)
+        return whole if dtype is None else whole.astype(dtype)
+
+
+def state_coords(states) -> dict[str, tuple]:
+    r"""The coordinates of a study's states in a result layout (name -> ``(dims, values,
+    attrs)``: ``state``, ``axis`` and :data:`STATE_COORDS`): arrays for
+    :class:`FailureStates`; :class:`StateColumn` for :class:`SampledStates` (written chunk by
+    chunk, never made whole)."""
+    coords = {}
+    whole = None if isinstance(states, SampledStates) else state_columns(states, 0, states.n)
+    for name, (dims, _, _, attrs) in STATE_COORDS.items():
+        values = StateColumn(states, name) if whole is None else whole[name]
+        coords[name] = (dims, values, dict(attrs))
+        if name == "state":
+            coords["axis"] = (
+                ("axis",),
+                np.arange(3),
+                {"long_name": "axis", "flag_meanings": "x y z"},
+            )
+    return coords
