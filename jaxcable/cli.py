@@ -7,8 +7,8 @@ Subcommands (``jaxcable COMMAND --help`` for each):
 * ``study STUDY --out STORE``: a failure study (many failure states, the planning variants)
   into a resumable Zarr store.
 * ``simulate CASE``: the recovery end to end for one failure case (summary, time series).
-* ``tune TUNE --out DIR``: tune safe poses, actuator or strategy floats by gradients, judged
-  on held-out failure states.
+* ``tune TUNE --out DIR``: tune safe poses, actuator or strategy floats by gradients (after a
+  screen of candidate designs with ``--screen N``), judged on held-out failure states.
 * ``sensitivity SENS --out DIR``: elasticities of the recovery metrics, checked by finite
   differences.
 * ``plot STORE --out FILE``: a sweep, study or rollout store drawn into an image.
@@ -283,8 +283,9 @@ def _parser() -> argparse.ArgumentParser:
             "Minimise the smooth recovery cost of a tuning file (docs/design.md) over its design "
             "variables by L-BFGS-B with forward-mode gradients through the batch rollout; "
             "every iterate into DIR/history.jsonl (interrupted, the same command resumes), "
-            "then the initial and final designs judged on held-out failure states by full "
-            "rollouts into DIR/result.json.",
+            "then the initial and final designs judged on the same held-out failure states by "
+            "full rollouts (paired) into DIR/result.json. With --screen N, N candidate designs "
+            "are judged by their training clean share first and the best refined.",
             "optimizer.maxiter=5",
         ),
         (
@@ -306,6 +307,15 @@ def _parser() -> argparse.ArgumentParser:
         )
         _add_set(dp, name, example)
         _add_progress(dp)
+        if name == "tune":
+            dp.add_argument(
+                "--screen",
+                type=int,
+                metavar="N",
+                help="screen N candidate designs by their training verdict first, then refine "
+                "the best [screen] refine (default 3) by L-BFGS-B (the same as --set "
+                "screen.count=N; 0: no screen)",
+            )
 
     pl = sub.add_parser(
         "plot",
@@ -679,28 +689,56 @@ def _tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     from jaxcable.io.design_file import load_tune
     from jaxcable.io.design_runs import check_run_dir, run_tune
+    from jaxcable.report import stats
+    from jaxcable.report.stats import format_diff, format_share
 
+    if args.screen is not None and args.screen < 0:
+        parser.error(f"--screen: expected an integer >= 0 (0: no screen), got {args.screen}")
+    overrides = list(args.overrides)
+    if args.screen is not None:
+        overrides.append(f"screen.count={args.screen}")
     with _reading(args.config):
-        spec = load_tune(args.config, args.overrides)
+        spec = load_tune(args.config, overrides)
     check_run_dir(args.out, "tune", spec.text, overwrite=args.overwrite)
     _RESUME["hint"] = f"every iterate is kept in {args.out}; run the same command to resume"
-    result = run_tune(spec, args.out, overwrite=args.overwrite)
-    held = result["held_out"]
 
-    def verdict(h):
+    def say(msg):  # one line per stage and iterate, unless --no-progress
+        if args.progress is not False:
+            print(msg, file=sys.stderr, flush=True)
+
+    result = run_tune(spec, args.out, overwrite=args.overwrite, progress=say, intervals=stats)
+    paired = result["held_out"]["paired"]
+    n = paired["states"]
+
+    def verdict(label):
+        h = paired[label]
         return (
-            f"clean {100 * h['clean_share']:.1f} %, recovery time p50 "
+            f"  {label + ':':8s} clean {format_share(h['clean'], n)}, recovery time p50 "
             f"{h['recovery_time_p50_s']:.3f} s / p95 {h['recovery_time_p95_s']:.3f} s"
         )
 
-    print(json.dumps({k: result[k] for k in ("params_initial", "params_final")}))
-    print(
-        f"{spec.name}: objective {result['objective_initial']:.6g} -> "
-        f"{result['objective_final']:.6g} in {result['iterations']} iterations; held-out "
-        f"({held['final']['states']} states): initial {verdict(held['initial'])}; final "
-        f"{verdict(held['final'])}; {args.out}/result.json",
-        file=sys.stderr,
+    gained, lost = paired["not_to_clean"]["count"], paired["clean_to_not"]["count"]
+    diff = stats.PairedDifference(
+        paired["difference"],
+        *paired["difference_ci95"],
+        n,
+        gained,
+        lost,
+        paired["both_clean"],
+        paired["neither_clean"],
     )
+    print(json.dumps({k: result[k] for k in ("params_initial", "params_final")}))
+    lines = [
+        f"{spec.name}: objective {result['objective_initial']:.6g} -> "
+        f"{result['objective_final']:.6g}, chosen by the {result['chosen']['by']} "
+        f"({result['optimizer']['message']})",
+        f"{spec.name}: held-out verdict, the same {n} states for both designs:",
+        verdict("initial"),
+        verdict("final"),
+        f"  final - initial: {format_diff(diff)}; {gained} states not -> clean, {lost} "
+        f"clean -> not; {args.out}/result.json",
+    ]
+    print("\n".join(lines), file=sys.stderr)
     return 0
 
 

@@ -176,6 +176,23 @@ def test_tune_cli_writes_history_and_result_and_resumes(tmp_path, capsys):
     for design in ("initial", "final"):
         h = result["held_out"][design]
         assert h["states"] > 0 and 0 <= h["clean_share"] <= 1
+    # No [screen]: one start from the initial design, its best iterate by the objective; the
+    # optimiser's status recorded; the two designs paired on the same held-out states.
+    assert result["screen"] is None and len(result["starts"]) == 1
+    assert result["chosen"] == {
+        "start": 0,
+        "candidate": None,
+        "design": "refined",
+        "by": "objective",
+    }
+    opt = result["optimizer"]
+    assert set(opt) == {"success", "status", "message", "iterations", "evaluations"}
+    assert opt["status"] in (0, 1) and 1 <= opt["iterations"] <= 2 and opt["message"]
+    assert result["starts"][0]["optimizer"] == opt
+    paired = result["held_out"]["paired"]
+    flips = paired["not_to_clean"]["count"] - paired["clean_to_not"]["count"]
+    assert paired["difference"] == pytest.approx(flips / paired["states"], abs=1e-15)
+    assert paired["final"]["clean_share"] == result["held_out"]["final"]["clean_share"]
     rows = [json.loads(line) for line in (out / "history.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == list(range(len(rows))) and len(rows) >= 2
     # Killed after the first iterate: the same command resumes from it and goes on.

@@ -6,8 +6,12 @@ studies (:mod:`jaxcable.studies`), which verify a tuned design by unsmoothed rol
 * :mod:`~jaxcable.design.objectives`: the smooth recovery cost over a batch, the exact
   braking-margin objective of the limit kernels, the SP's static tension margin, a size cost.
 * :mod:`~jaxcable.design.variables`: design variables (``sp.3.x``, ``robot.rho``, ...).
-* :mod:`~jaxcable.design.optimize`: bounded L-BFGS-B (the only module importing jaxopt).
-* :mod:`~jaxcable.design.tune`: the tuning problem and its held-out verdict.
+* :mod:`~jaxcable.design.optimize`: bounded L-BFGS-B (the only module importing jaxopt), with
+  the optimiser's status.
+* :mod:`~jaxcable.design.tune`: the tuning problem (held-out states disjoint from the training
+  states), the verdict of designs by full rollouts and the paired held-out verdict.
+* :mod:`~jaxcable.design.screen`: the screen, candidate designs judged by their training
+  verdict before the gradient refinement.
 * :mod:`~jaxcable.design.sensitivity`: elasticities by forward mode and by finite differences.
 """
 
@@ -21,9 +25,21 @@ from jaxcable.design.objectives import (
     sp_tension_margin,
     state_costs,
 )
-from jaxcable.design.optimize import Iterate, minimize_bounded
+from jaxcable.design.optimize import Iterate, Outcome, minimize_bounded
+from jaxcable.design.screen import candidates, ranking, run_screen
 from jaxcable.design.sensitivity import METRICS, Sensitivity, elasticities, parameters
-from jaxcable.design.tune import TuneSpec, evaluate, held_out_metrics, objective, value_and_grad
+from jaxcable.design.tune import (
+    TuneSpec,
+    Verdict,
+    evaluate,
+    evaluate_states,
+    held_out_metrics,
+    objective,
+    paired_verdict,
+    value_and_grad,
+    verdict_metrics,
+    verdicts,
+)
 from jaxcable.design.variables import DesignSpace, Variable
 
 __all__ = [
@@ -36,16 +52,25 @@ __all__ = [
     "sp_tension_margin",
     "state_costs",
     "Iterate",
+    "Outcome",
     "minimize_bounded",
+    "candidates",
+    "ranking",
+    "run_screen",
     "METRICS",
     "Sensitivity",
     "elasticities",
     "parameters",
     "TuneSpec",
+    "Verdict",
     "evaluate",
+    "evaluate_states",
     "held_out_metrics",
     "objective",
+    "paired_verdict",
     "value_and_grad",
+    "verdict_metrics",
+    "verdicts",
     "DesignSpace",
     "Variable",
 ]

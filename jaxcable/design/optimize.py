@@ -9,6 +9,12 @@ compiles) the whole batch-rollout gradient again inside the optimiser (~10 min h
 iteration). Every iterate is reported to ``on_iterate``; a run restarts from a given iterate
 (SciPy's curvature memory is not kept across a restart: a resumed run may take a few more
 iterations than an uninterrupted one).
+
+The outcome (:class:`Outcome`) carries SciPy's success flag, status code, iteration and
+evaluation counts as jaxopt reports them (``ScipyMinimizeInfo``). jaxopt does not pass SciPy's
+message text on, so :attr:`Outcome.message` is ours: the meaning of the status code in SciPy's
+L-BFGS-B (0: converged, 1: the iteration or evaluation limit was reached, 2: stopped
+abnormally, e.g. a failed line search) and the projected gradient's norm at the end.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Iterate", "minimize_bounded"]
+__all__ = ["Iterate", "Outcome", "minimize_bounded"]
 
 
 class Iterate(NamedTuple):
@@ -35,6 +41,48 @@ class Iterate(NamedTuple):
     evaluations: int
 
 
+#: The meaning of SciPy's L-BFGS-B status codes (``scipy.optimize.minimize``, ``_lbfgsb_py``).
+_STATUS = {
+    0: "converged (SciPy L-BFGS-B: the relative reduction of the objective or the projected "
+    "gradient's max-norm fell below tol)",
+    1: "stopped: the iteration or evaluation limit was reached",
+    2: "stopped abnormally (SciPy L-BFGS-B status 2, e.g. the line search failed)",
+}
+
+
+class Outcome(NamedTuple):
+    r"""The end of a :func:`minimize_bounded` call.
+
+    Attributes:
+        last: the last iterate (:class:`Iterate`; its index counts from the first start of the
+            run, resumes included).
+        success, status: SciPy's flag and status code (0 converged, 1 a limit reached,
+            2 abnormal); for a call that did not start SciPy (the start at ``maxiter``, or its
+            projected gradient below ``tol``) the equivalent codes.
+        message: the status in words, with the final projected gradient's norm (ours: jaxopt
+            drops SciPy's text).
+        iterations: SciPy's iterations in this call (a resumed run's earlier ones not counted).
+        evaluations: SciPy's objective evaluations in this call.
+    """
+
+    last: Iterate
+    success: bool
+    status: int
+    message: str
+    iterations: int
+    evaluations: int
+
+    def as_dict(self) -> dict:
+        """The status fields as plain JSON values (not the iterate)."""
+        return {
+            "success": bool(self.success),
+            "status": int(self.status),
+            "message": self.message,
+            "iterations": int(self.iterations),
+            "evaluations": int(self.evaluations),
+        }
+
+
 def minimize_bounded(
     value_and_grad: Callable,
     x0,
@@ -45,8 +93,9 @@ def minimize_bounded(
     tol: float = 1e-6,
     start: int = 0,
     on_iterate: Callable[[Iterate], None] | None = None,
-) -> Iterate:
-    r"""Minimise ``f`` over the box ``[lower, upper]`` by L-BFGS-B; returns the last iterate.
+) -> Outcome:
+    r"""Minimise ``f`` over the box ``[lower, upper]`` by L-BFGS-B; returns the
+    :class:`Outcome` (the last iterate and the optimiser's status).
 
     ``value_and_grad(x) -> (f, df/dx)`` (jit it yourself). The search runs in the box scaled
     to ``[0, 1]`` (variables of different units). ``on_iterate`` gets the start (as iteration
@@ -75,8 +124,17 @@ def minimize_bounded(
     last = [Iterate(start, lower + scale * y0, v0, _pg_norm(y0, g0), 0.0, count[0])]
     if on_iterate:
         on_iterate(last[0])
-    if start >= maxiter or last[0].grad_norm < tol:
-        return last[0]
+    if start >= maxiter:
+        return Outcome(last[0], False, 1, f"stopped: the start is at maxiter = {maxiter}", 0, 0)
+    if last[0].grad_norm < tol:
+        return Outcome(
+            last[0],
+            True,
+            0,
+            f"converged at the start: projected gradient norm {last[0].grad_norm:.3g} < tol",
+            0,
+            0,
+        )
 
     def callback(yk):
         yk = np.asarray(yk, float)
@@ -103,8 +161,17 @@ def minimize_bounded(
         callback=callback,
         jit=False,
     )
-    solver.run(y0, bounds=(np.zeros_like(y0), np.ones_like(y0)))
-    return last[0]
+    info = solver.run(y0, bounds=(np.zeros_like(y0), np.ones_like(y0))).state
+    status = int(info.status)
+    message = _STATUS.get(status, f"SciPy L-BFGS-B status {status}")
+    return Outcome(
+        last[0],
+        bool(info.success),
+        status,
+        f"{message}; projected gradient norm {last[0].grad_norm:.3g}",
+        int(info.iter_num),
+        int(info.num_fun_eval),
+    )
 
 
 def _pg_norm(y, grad) -> float:

@@ -13,11 +13,30 @@ with ``J_s`` the smooth cost of training state ``s`` (:mod:`jaxcable.design.obje
 ``margin_b`` the static tension margin [N] at the SP of broken cable ``b`` and ``delta`` the
 margin asked for. Its gradient is forward mode (``jax.jacfwd``: a design has few variables,
 the rollout many steps), through the batch rollout.
+
+**The verdict** of a design on a set of states is unsmoothed: full batch rollouts
+(:func:`verdicts`, the study engine :func:`jaxcable.studies.engine.compute`), one
+:class:`Verdict` (clean, reached, recovery time per state) per design; its summary
+(:func:`verdict_metrics`) is the clean share, the reached share and the recovery time's
+p50 / p95. Designs that only move safe poses are judged together, designs x states as one
+batch of failure cases (a case carries its own SP); a design that sets robot or strategy floats
+is rolled out on its own (the rollout shares one robot and one settings across its batch), one
+design after another, with one compiled shape for all of them.
+
+**Held out means disjoint.** :class:`TuneSpec` refuses held-out states that repeat a training
+state (the same position, velocity, failure time and broken cable); the file layer
+(:mod:`jaxcable.io.design_file`) also refuses a held-out seed equal to the training seed, which
+gives the training states again as the start of the held-out sequence.
+
+**The paired verdict** (:func:`paired_verdict`): the initial and the final design on the same
+held-out states, the states whose verdict flips, and the paired difference of the clean
+shares.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -38,7 +57,20 @@ from jaxcable.recovery.types import FailureCase
 from jaxcable.studies.engine import compute
 from jaxcable.studies.spec import StudySpec
 
-__all__ = ["TuneSpec", "objective", "value_and_grad", "evaluate", "held_out_metrics"]
+__all__ = [
+    "TuneSpec",
+    "Verdict",
+    "objective",
+    "value_and_grad",
+    "admissible",
+    "evaluate",
+    "evaluate_states",
+    "held_out_metrics",
+    "verdicts",
+    "verdict_metrics",
+    "paired_verdict",
+    "shared_states",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +86,12 @@ class TuneSpec:
         sp_margin_N: the static tension margin [N] asked for at each SP; sp_weight: per N^2
             of margin missing.
         size_torque, size_rho: the size cost per N m of torque range and per m of drum radius.
-        maxiter: L-BFGS-B iterations.
+        maxiter: L-BFGS-B iterations (per start).
+        screen: candidate designs of the screen (0: no screen, one start from the initial
+            design); refine: the best screened designs refined by L-BFGS-B; screen_seed: the
+            seed of the candidates' quasi-random sequence (:mod:`jaxcable.design.screen`).
+        chunk_states: failure cases per batch of the verdict rollouts (a fixed shape: one
+            compilation).
         name, description, text, source: labels and the file's text and path.
     """
 
@@ -67,6 +104,10 @@ class TuneSpec:
     size_torque: float = 0.0
     size_rho: float = 0.0
     maxiter: int = 20
+    screen: int = 0
+    refine: int = 3
+    screen_seed: int = 0
+    chunk_states: int = 512
     name: str = "tune"
     description: str = ""
     text: str = ""
@@ -77,9 +118,24 @@ class TuneSpec:
             x = getattr(self, name)
             if not (isinstance(x, int | float) and np.isfinite(x) and x >= 0):
                 raise InputError(f"{name}: expected a non-negative number, got {x!r}", field=name)
-        if not (isinstance(self.maxiter, int) and self.maxiter >= 1):
+        for name, lo in (
+            ("maxiter", 1),
+            ("screen", 0),
+            ("refine", 1),
+            ("screen_seed", 0),
+            ("chunk_states", 1),
+        ):
+            x = getattr(self, name)
+            if isinstance(x, bool) or not isinstance(x, int) or x < lo:
+                raise InputError(f"{name}: expected an integer >= {lo}, got {x!r}", field=name)
+        shared = shared_states(self.training.states, self.held_out.states)
+        if shared.size:
             raise InputError(
-                f"maxiter: expected an integer >= 1, got {self.maxiter!r}", field="maxiter"
+                f"held_out: {shared.size} of the {self.held_out.states.n} held-out states are "
+                f"training states (held-out state {int(shared[0])} first); the verdict would "
+                "not be held out",
+                fix="draw the held-out states with another seed",
+                field="held_out",
             )
         if not np.any(self.training.states.in_workspace):
             raise InputError(
@@ -140,7 +196,7 @@ def design_study(spec: TuneSpec, x, study: StudySpec) -> StudySpec:
         jnp.asarray(x, float), study.robot, study.settings, study.sp
     )
     sp = {b: np.asarray(p, float) for b, p in sp.items()}
-    states = study.states
+    states = study.states.take(np.arange(study.states.n))  # a table (sampled states: made)
     per_state = np.stack([sp[int(b)] for b in np.asarray(states.broken)])
     states = dataclasses.replace(states, sp=per_state)
     robot = jax.tree_util.tree_map(np.asarray, robot)
@@ -150,30 +206,194 @@ def design_study(spec: TuneSpec, x, study: StudySpec) -> StudySpec:
     )
 
 
-def held_out_metrics(ds) -> dict:
-    r"""The held-out verdict of a study dataset (one planning variant): the share of clean
-    recoveries and of states that reached the SP, and the recovery time's p50 / p95 over the
-    states that reached it [s]; the unsmoothed rollouts' own metrics."""
-    d = ds.isel(planning=0)
+def admissible(spec: TuneSpec, x) -> str | None:
+    r"""``None`` if the design ``x`` can be rolled out as a study (every SP inside the frame
+    and in the residual static workspace of the design's robot, the robot and settings
+    valid), else the reason (the :class:`~jaxcable.errors.InputError`'s text)."""
+    try:
+        design_study(spec, x, spec.training)
+    except InputError as err:
+        return str(err)
+    return None
+
+
+class Verdict(NamedTuple):
+    r"""One design's unsmoothed outcome on ``n`` failure states (full rollouts), per state:
+    ``simulated`` (in the nominal workspace: rolled out), ``clean``, ``reached_sp``,
+    ``recovery_time_s`` [s] (NaN where the SP was not reached) and ``torque_saturated`` (a
+    torque limit was hit), all ``(n,)``; False / NaN where not simulated."""
+
+    simulated: np.ndarray
+    clean: np.ndarray
+    reached_sp: np.ndarray
+    recovery_time_s: np.ndarray
+    torque_saturated: np.ndarray
+
+
+def _verdict_of(d) -> Verdict:
+    """The :class:`Verdict` of a study dataset of one planning variant (``state`` last)."""
     sim = np.asarray(d.simulated, bool)
-    clean = np.asarray(d.clean, bool)[sim]
-    reached = np.asarray(d.reached_sp, bool)[sim]
-    t = np.asarray(d.recovery_time_s, float)[sim]
+    return Verdict(
+        simulated=sim,
+        clean=np.asarray(d.clean, bool) & sim,
+        reached_sp=np.asarray(d.reached_sp, bool) & sim,
+        recovery_time_s=np.where(sim, np.asarray(d.recovery_time_s, float), np.nan),
+        torque_saturated=(np.asarray(d.torque_saturated_steps) > 0) & sim,
+    )
+
+
+def verdict_metrics(v: Verdict) -> dict:
+    r"""A verdict's summary over the simulated states: the share of clean recoveries and of
+    states that reached the SP, the recovery time's p50 / p95 over the states that reached it
+    [s] (NaN if none did), and the share that hit a torque limit."""
+    sim = np.asarray(v.simulated, bool)
+    t = np.asarray(v.recovery_time_s, float)[sim]
     t = t[np.isfinite(t)]
     p50, p95 = np.percentile(t, [50, 95]).tolist() if t.size else [float("nan")] * 2
     return {
         "states": int(sim.sum()),
-        "clean_share": float(clean.mean()),
-        "reached_share": float(reached.mean()),
+        "clean_share": float(np.asarray(v.clean)[sim].mean()),
+        "reached_share": float(np.asarray(v.reached_sp)[sim].mean()),
         "recovery_time_p50_s": p50,
         "recovery_time_p95_s": p95,
-        "torque_saturated_share": float((np.asarray(d.torque_saturated_steps)[sim] > 0).mean()),
+        "torque_saturated_share": float(np.asarray(v.torque_saturated)[sim].mean()),
     }
 
 
-def evaluate(spec: TuneSpec, x, study: StudySpec | None = None, chunk_states: int = 512) -> dict:
-    r""":func:`held_out_metrics` of the design ``x`` on ``study`` (default: the held-out
-    states), by full batch rollouts."""
+def held_out_metrics(ds) -> dict:
+    r"""The held-out verdict of a study dataset (one planning variant):
+    :func:`verdict_metrics` of the unsmoothed rollouts' own metrics."""
+    return verdict_metrics(_verdict_of(ds.isel(planning=0)))
+
+
+def _padded(states, chunk: int):
+    """``states`` with the last one repeated up to a multiple of ``chunk`` (every batch of the
+    rollout then has the shape ``chunk``: one compilation), and the original count."""
+    n = states.n
+    size = -(-n // chunk) * chunk
+    return states.take(np.minimum(np.arange(size), n - 1)), n
+
+
+def _rolled(study: StudySpec, chunk: int) -> Verdict:
+    states, n = _padded(study.states, chunk)
+    ds = compute(dataclasses.replace(study, states=states), chunk)
+    v = _verdict_of(ds.isel(planning=0))
+    return Verdict(*(np.asarray(a)[:n] for a in v))
+
+
+def verdicts(
+    spec: TuneSpec, xs, study: StudySpec | None = None, chunk_states: int | None = None
+) -> list[Verdict]:
+    r"""The :class:`Verdict` of each design ``xs (k, n_vars)`` on ``study`` (default: the
+    training states) by full, unsmoothed batch rollouts, in batches of exactly
+    ``chunk_states`` cases (default ``spec.chunk_states``; the last batch padded).
+
+    Designs that set safe poses only: all ``k x n`` cases (the states repeated per design,
+    each with its design's SP) in one study, rolled out in batches across designs. Designs
+    with robot or strategy floats: one design at a time (the rollout shares one robot and one
+    settings across its batch; batching over them would take a ``vmap`` over the robot through
+    the event-driven rollout), each in batches of ``min(chunk_states, n)``.
+
+    Every design must be :func:`admissible` (else the study refuses it: InputError).
+    """
+    study = spec.training if study is None else study
+    xs = np.atleast_2d(np.asarray(xs, float))
+    chunk = spec.chunk_states if chunk_states is None else int(chunk_states)
+    if not all(v.name.startswith("sp.") for v in spec.space.variables):
+        chunk = min(chunk, study.states.n)
+        return [_rolled(design_study(spec, x, study), chunk) for x in xs]
+    studies = [design_study(spec, x, study) for x in xs]  # checks each design's SPs
+    n = study.states.n
+    idx = np.tile(np.arange(n), len(xs))
+    states = dataclasses.replace(
+        study.states.take(idx), sp=np.concatenate([np.asarray(s.states.sp) for s in studies])
+    )
+    v = _rolled(dataclasses.replace(studies[0], states=states), chunk)
+    return [Verdict(*(np.asarray(a)[i * n : (i + 1) * n] for a in v)) for i in range(len(xs))]
+
+
+def evaluate_states(
+    spec: TuneSpec, x, study: StudySpec | None = None, chunk_states: int = 512
+) -> Verdict:
+    r"""The per-state :class:`Verdict` of the design ``x`` on ``study`` (default: the
+    held-out states), by full batch rollouts of ``min(chunk_states, n)`` states."""
     study = design_study(spec, x, spec.held_out if study is None else study)
     ds = compute(study, min(chunk_states, study.states.n))
-    return held_out_metrics(ds)
+    return _verdict_of(ds.isel(planning=0))
+
+
+def evaluate(spec: TuneSpec, x, study: StudySpec | None = None, chunk_states: int = 512) -> dict:
+    r""":func:`verdict_metrics` of :func:`evaluate_states` (the held-out verdict of ``x``)."""
+    return verdict_metrics(evaluate_states(spec, x, study, chunk_states))
+
+
+def paired_verdict(initial: Verdict, final: Verdict, intervals: Any = None) -> dict:
+    r"""The initial and the final design on the same states: the clean share of each, the
+    states that flip and the paired difference of the clean shares.
+
+    Over the ``n`` states that both simulated, with ``b`` states clean only with the final
+    design (not -> clean) and ``c`` clean only with the initial one (clean -> not), the
+    difference is ``final - initial = (b - c) / n``. ``intervals``: an object with
+    ``wilson_interval(k, n)`` and ``paired_difference(x, y, mask=...)``
+    (:mod:`jaxcable.report.stats`: Wilson's score interval of each share and Newcombe's
+    paired hybrid score interval of the difference, 95 %); None leaves the intervals out
+    (this layer does not import the report layer). State indices are positions in the
+    states' order.
+    """
+    sim = np.asarray(initial.simulated, bool) & np.asarray(final.simulated, bool)
+    c0 = np.asarray(initial.clean, bool) & sim
+    c1 = np.asarray(final.clean, bool) & sim
+    n = int(sim.sum())
+    lost = np.flatnonzero(c0 & ~c1)
+    gained = np.flatnonzero(~c0 & c1)
+    out: dict = {"states": n}
+    for label, v, c in (("initial", initial, c0), ("final", final, c1)):
+        m = verdict_metrics(Verdict(sim, c, *(np.asarray(a) for a in v[2:])))
+        row = {
+            "clean": int(c.sum()),
+            "clean_share": m["clean_share"],
+            "recovery_time_p50_s": m["recovery_time_p50_s"],
+            "recovery_time_p95_s": m["recovery_time_p95_s"],
+        }
+        if intervals is not None:
+            row["clean_share_ci95"] = list(intervals.wilson_interval(int(c.sum()), n))
+        out[label] = row
+    out["clean_to_not"] = {"count": int(lost.size), "states": lost.tolist()}
+    out["not_to_clean"] = {"count": int(gained.size), "states": gained.tolist()}
+    out["both_clean"] = int((c0 & c1).sum())
+    out["neither_clean"] = int((sim & ~c0 & ~c1).sum())
+    out["difference"] = (gained.size - lost.size) / n if n else float("nan")
+    if intervals is not None:
+        pd = intervals.paired_difference(c1, c0, mask=sim)
+        out["difference_ci95"] = [float(pd.lo), float(pd.hi)]
+        out["method"] = (
+            "Wilson score intervals (Wilson 1927) of each share; Newcombe's hybrid score "
+            "interval for paired shares (Newcombe 1998b, method 10) of the difference"
+        )
+    return out
+
+
+def shared_states(a, b) -> np.ndarray:
+    r"""The indices of the states of ``b`` (:class:`~jaxcable.studies.states.FailureStates`)
+    that are also states of ``a``: the same position, velocity, failure time and broken cable,
+    exactly (states drawn from one sequence repeat bit for bit). Only simulated states
+    (``in_workspace``) count."""
+
+    def rows(st):
+        r = np.concatenate(
+            [
+                np.asarray(st.r_fail, float),
+                np.asarray(st.v_fail, float),
+                np.asarray(st.t_fail, float)[:, None],
+                np.asarray(st.broken, float)[:, None],
+            ],
+            axis=1,
+        )
+        return np.ascontiguousarray(r + 0.0)  # + 0.0: -0.0 and 0.0 alike
+
+    ra, rb = rows(a), rows(b)
+    seen = {row.tobytes() for row in ra[np.asarray(a.in_workspace, bool)]}
+    ok = np.asarray(b.in_workspace, bool)
+    return np.array(
+        [i for i, row in enumerate(rb) if ok[i] and row.tobytes() in seen], dtype=np.int64
+    )

@@ -7,12 +7,18 @@ Both are failure-study files (``[robot]``, ``[states]``, ``[safe_pose]``, ``[str
 * tuning: ``[design]`` (the variables: ``"sp.3.x" = {min, max[, initial]}``,
   ``"robot.rho" = {...}``, ``"settings.kp_line" = {...}``), ``[held_out]`` (``count``,
   ``seed``: the held-out states, the training states' sampling with another seed),
-  ``[objective]`` (the cost's weights, the SP margin, the size cost) and ``[optimizer]``
-  (``maxiter``);
+  ``[objective]`` (the cost's weights, the SP margin, the size cost), ``[optimizer]``
+  (``maxiter``), ``[screen]`` (``count`` candidate designs, the best ``refine`` of them
+  refined, ``seed`` of their sequence; ``count = 0``: no screen) and ``[run]``
+  (``chunk_states``: the verdict rollouts' batch);
 * sensitivity: ``[sensitivity]`` (``params``: ``"all"`` or a list such as
   ``["robot.rho", "settings.kp_line"]``; ``h``: the finite differences' relative step).
 
-Errors name the file (or the override), the key and the fix, before any work is done.
+Errors name the file (or the override), the key and the fix, before any work is done. Held-out
+states must be disjoint from the training states: a held-out seed equal to the training seed
+(the same sequence: the held-out states would begin with the training states) and a grid
+(the same states whatever the seed) are refused here, any other repeated state by
+:class:`~jaxcable.design.TuneSpec`.
 """
 
 from __future__ import annotations
@@ -64,6 +70,36 @@ def _study(data: dict, source: Source, base_dir, text: str) -> StudySpec:
     data = copy.deepcopy(data)
     data.setdefault("planning", {"variants": ["actuator"]})
     return study_from_dict(data, source, base_dir=base_dir, text=text).spec
+
+
+#: TuneSpec fields -> their keys in a tuning file (for its errors).
+_KEYS = {
+    "held_out": ("held_out",),
+    "maxiter": ("optimizer", "maxiter"),
+    "screen": ("screen", "count"),
+    "refine": ("screen", "refine"),
+    "screen_seed": ("screen", "seed"),
+    "chunk_states": ("run", "chunk_states"),
+}
+
+
+def _check_held_out_seed(states: dict, held: dict, source: Source) -> None:
+    """Refuse held-out states drawn as the training states are (before any is drawn)."""
+    if states.get("sampling", "quasi") == "grid":
+        raise source.error(
+            ("states", "sampling"),
+            "is 'grid': the held-out states would be the training states (a grid does not "
+            "depend on the seed)",
+            "sample the training states with sampling = 'quasi' or 'random'",
+        )
+    train = states.get("seed", 0)
+    if "seed" in held and held["seed"] == train:
+        raise source.error(
+            ("held_out", "seed"),
+            f"is {train!r}, the seed of the training states ([states] seed): the held-out "
+            "states would begin with the training states",
+            f"choose another seed (e.g. {train + 1})" if isinstance(train, int) else None,
+        )
 
 
 def _initial(name: str, study: StudySpec, source: Source, keys) -> float:
@@ -140,7 +176,7 @@ def load_tune(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> 
     data, text = read_toml(path)
     data, source = apply_overrides(data, overrides, str(path), DESIGN_DOC)
     text += "".join(f"# --set {o}\n" for o in overrides)
-    rest, own = _split(data, ("design", "held_out", "objective", "optimizer"))
+    rest, own = _split(data, ("design", "held_out", "objective", "optimizer", "screen"))
     base = Path(path).parent
     training = _study(rest, source, base, text)
     held = table(own, "held_out", ("count", "seed"), source)
@@ -148,16 +184,24 @@ def load_tune(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> 
     states = held_data.setdefault("states", {})
     if isinstance(states, dict):
         seed = as_int(held, "seed", source, ("held_out",), lo=0) if "seed" in held else None
+        _check_held_out_seed(states, held, source)
         states["seed"] = seed if seed is not None else int(states.get("seed", 0)) + 1
         if "count" in held:
             states["count"] = as_int(held, "count", source, ("held_out",))
     held_out = _study(held_data, source, base, text)
-    if held_out.states.n == training.states.n and np.array_equal(
-        held_out.states.r_fail, training.states.r_fail
-    ):
-        raise source.error(
-            ("held_out", "seed"), "gives the training states again", "choose another seed"
+    scr = table(own, "screen", ("count", "refine", "seed"), source)
+    screen = {
+        field: as_int(scr, key, source, ("screen",), lo=lo)
+        for field, key, lo in (
+            ("screen", "count", 0),
+            ("refine", "refine", 1),
+            ("screen_seed", "seed", 0),
         )
+        if key in scr
+    }
+    run = rest.get("run")
+    if isinstance(run, dict) and "chunk_states" in run:  # checked by the study's parser
+        screen["chunk_states"] = run["chunk_states"]
     obj = table(own, "objective", _OBJECTIVE, source)
     values = {k: as_float(obj, k, source, ("objective",), nonneg=True) for k in obj}
     weights = {
@@ -178,10 +222,11 @@ def load_tune(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> 
             description=data.get("description", ""),
             text=text,
             source=str(path),
+            **screen,
             **others,
         )
     except InputError as err:
-        raise source.wrap(err, ("objective",)) from None
+        raise source.wrap(err, ("objective",), _KEYS) from None
 
 
 def load_sensitivity(path: str | Path, overrides: list[str] | tuple[str, ...] = ()):

@@ -6,12 +6,24 @@ fingerprint of its file): the same run resumes in it; another run is refused unl
 ``overwrite`` (which replaces our files only); a non-empty folder that is not ours is never
 touched.
 
-Files of a tuning run: ``history.jsonl`` (one JSON object per iterate: ``iteration``, ``x``,
-``params``, ``objective``, ``grad_norm``, ``step``, ``seconds``), ``result.json``
-(``params_initial``, ``params_final``, ``objective_initial``, ``objective_final``,
-``iterations``, ``held_out`` with the initial and the final design's clean share and recovery
-time p50 / p95 by full batch rollouts, ...), and ``tune.toml`` (the file's text). Of a
-sensitivity run: ``sensitivity.csv``, ``sensitivity.md``, ``sensitivity.json``.
+A tuning run is staged: the screen (``spec.screen`` candidates judged by their training
+verdict, :mod:`jaxcable.design.screen`; skipped when 0), then L-BFGS-B from each of the best
+``spec.refine`` screened designs (without a screen: one start, the initial design), then the
+choice (with a screen: the best training verdict among the refined designs and their
+screened starts; without: the best iterate by the objective, as before the screen existed),
+then the held-out verdict of the initial and the chosen design on the same held-out states
+(:func:`~jaxcable.design.tune.paired_verdict`). Each stage reports one line to ``progress``.
+
+Files of a tuning run: ``history.jsonl`` (one JSON object per iterate: ``start``,
+``iteration``, ``x``, ``params``, ``objective``, ``grad_norm``, ``step``, ``seconds``; the last
+iterate of a start also ``finished`` and ``optimizer``), ``screen.json`` (the screen, kept for
+a resume), ``result.json`` (``params_initial``, ``params_final``, ``objective_initial``,
+``objective_final``, ``iterations``, ``optimizer`` (``success``, ``status``, ``message``,
+``iterations``, ``evaluations``) of the chosen start, ``starts`` (every start: its initial and
+final params, objective and optimizer status), ``chosen``, ``screen`` (every candidate:
+params, training clean share, p95), ``training``, ``held_out`` (``initial``, ``final`` and
+``paired``), ...), and ``tune.toml`` (the file's text). Of a sensitivity run:
+``sensitivity.csv``, ``sensitivity.md``, ``sensitivity.json``.
 """
 
 from __future__ import annotations
@@ -23,14 +35,25 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
 
 from jaxcable._version import __version__
 from jaxcable.design.optimize import minimize_bounded
+from jaxcable.design.screen import ranking, run_screen
 from jaxcable.design.sensitivity import Sensitivity, elasticities
-from jaxcable.design.tune import TuneSpec, evaluate, objective, value_and_grad
+from jaxcable.design.tune import (
+    TuneSpec,
+    admissible,
+    evaluate_states,
+    objective,
+    paired_verdict,
+    value_and_grad,
+    verdict_metrics,
+    verdicts,
+)
 from jaxcable.errors import StoreError
 
 __all__ = [
@@ -44,7 +67,7 @@ __all__ = [
 
 MARKER = "jaxcable-design.json"
 _FILES = {
-    "tune": ("history.jsonl", "result.json", "tune.toml"),
+    "tune": ("history.jsonl", "result.json", "tune.toml", "screen.json"),
     "sensitivity": ("sensitivity.csv", "sensitivity.md", "sensitivity.json", "tornado.png"),
 }
 
@@ -157,15 +180,117 @@ def _history(path: Path) -> list[dict]:
     return rows
 
 
+def _screen(spec: TuneSpec, out: Path, state: str, say) -> dict:
+    r"""The screen's record (``screen.json``): computed, or read back when resuming."""
+    path = out / "screen.json"
+    if state == "resume" and path.is_file():
+        try:
+            rec = json.loads(path.read_text())
+            rec["x"] = np.asarray(rec["x"], float)
+            say(f"{spec.name}: screen read back from {path}")
+            return rec
+        except (OSError, ValueError, KeyError):  # cut by a kill: screened again
+            pass
+    rec = run_screen(spec, progress=say)
+    good = [m for m in rec["metrics"] if m is not None]
+    say(
+        f"{spec.name}: screen done in {rec['seconds']:.1f} s: {len(good)} candidates judged, "
+        f"best training clean share {_share(rec['metrics'][rec['order'][0]])} (candidate "
+        f"{rec['order'][0]}; the initial design: {_share(rec['metrics'][0])}); refining "
+        f"candidates {rec['starts']}"
+    )
+    path.write_text(json.dumps({**rec, "x": rec["x"].tolist()}) + "\n")
+    return rec
+
+
+def _share(m: dict | None) -> str:
+    return "not admissible" if m is None else f"{100 * m['clean_share']:.1f} %"
+
+
+def _refine(
+    spec: TuneSpec, vg, k: int, starts: int, x_start, rows: list, hist_path: Path, say
+) -> dict:
+    r"""L-BFGS-B from ``x_start`` (start ``k`` of ``starts``), its iterates appended to
+    ``rows`` and to ``history.jsonl`` (``start`` = ``k``); resumes from the start's last
+    recorded iterate. Returns ``{"rows": [...], "optimizer": {...}}``."""
+    mine = [r for r in rows if r.get("start", 0) == k]
+    if mine and mine[-1].get("finished"):
+        return {"rows": mine, "optimizer": mine[-1].get("optimizer")}
+    start_x = np.asarray(mine[-1]["x"]) if mine else np.asarray(x_start, float)
+    start = mine[-1]["iteration"] if mine else 0
+    label = f"start {k + 1}/{starts}, " if starts > 1 else ""
+    if mine:
+        say(f"{spec.name}: {label}resuming at iteration {start} of {spec.maxiter}")
+    say(
+        f"{spec.name}: {label}{len(spec.space.variables)} design variable(s) "
+        f"{list(spec.space.names)} from {np.round(start_x, 4).tolist()}, "
+        f"{int(spec.training.states.in_workspace.sum())} training states; L-BFGS-B with "
+        "forward-mode gradients through the batch rollout (compiled once)"
+    )
+    clock = [time.perf_counter()]
+
+    def record(it) -> None:
+        now = time.perf_counter()
+        if mine and it.iteration == start:  # the resumed start is already recorded
+            clock[0] = now
+            return
+        row = {
+            "start": k,
+            "iteration": it.iteration,
+            "x": it.x.tolist(),
+            "params": params_dict(spec, it.x),
+            "objective": it.value,
+            "grad_norm": it.grad_norm,
+            "step": it.step,
+            "evaluations": it.evaluations,
+            "seconds": now - clock[0],
+        }
+        clock[0] = now
+        rows.append(row)
+        mine.append(row)
+        with hist_path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        say(
+            f"{label}iteration {it.iteration:3d}/{spec.maxiter}: objective {it.value:.6g}, "
+            f"|projected gradient| {it.grad_norm:.3g}, step {it.step:.3g} "
+            f"({row['seconds']:.1f} s)"
+        )
+
+    outcome = minimize_bounded(
+        vg,
+        start_x,
+        spec.space.lower,
+        spec.space.upper,
+        maxiter=spec.maxiter,
+        start=start,
+        on_iterate=record,
+    )
+    info = outcome.as_dict()
+    if start:
+        info["resumed_at_iteration"] = start
+    mine[-1]["finished"] = True  # the same dict as in rows
+    mine[-1]["optimizer"] = info
+    hist_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    say(f"{spec.name}: {label}{outcome.message}")
+    return {"rows": mine, "optimizer": info}
+
+
 def run_tune(
     spec: TuneSpec,
     out: str | Path,
     *,
     overwrite: bool = False,
     progress: Callable[[str], None] | None = None,
+    intervals: Any = None,
 ) -> dict:
     r"""Tune ``spec`` into the folder ``out`` (see the module docstring); resumes from the
-    last iterate in ``out/history.jsonl``. Returns the result dict (also ``result.json``)."""
+    screen (``screen.json``) and the last iterate of each start in ``out/history.jsonl``.
+    Returns the result dict (also ``result.json``).
+
+    ``intervals``: :mod:`jaxcable.report.stats` (or an object with its ``wilson_interval``
+    and ``paired_difference``) for the paired held-out verdict's 95 % intervals; this layer
+    sits below the report layer and does not import it (the CLI passes it). None: the paired
+    verdict without intervals."""
     out = Path(out)
     say = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
     state = check_run_dir(out, "tune", spec.text, overwrite=overwrite)
@@ -175,70 +300,81 @@ def run_tune(
     rows = _history(hist_path) if state == "resume" else []
     if rows:  # drop a cut last line
         hist_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    vg = value_and_grad(spec)
-    x0 = spec.space.initial
-    done = bool(rows) and (rows[-1]["iteration"] >= spec.maxiter or rows[-1].get("finished"))
     t_start = time.perf_counter()
-    if not done:
-        start_x = np.asarray(rows[-1]["x"]) if rows else x0
-        start = rows[-1]["iteration"] if rows else 0
-        if rows:
-            say(f"{spec.name}: resuming at iteration {start} of {spec.maxiter}")
-        say(
-            f"{spec.name}: {len(spec.space.variables)} design variable(s) "
-            f"{list(spec.space.names)}, {int(spec.training.states.in_workspace.sum())} training "
-            f"states; compiling the gradient (forward mode through the batch rollout)"
-        )
-        clock = [time.perf_counter()]
-
-        def record(it) -> None:
-            now = time.perf_counter()
-            if rows and it.iteration == start:  # the resumed start is already recorded
-                clock[0] = now
-                return
-            row = {
-                "iteration": it.iteration,
-                "x": it.x.tolist(),
-                "params": params_dict(spec, it.x),
-                "objective": it.value,
-                "grad_norm": it.grad_norm,
-                "step": it.step,
-                "evaluations": it.evaluations,
-                "seconds": now - clock[0],
-            }
-            clock[0] = now
-            rows.append(row)
-            with hist_path.open("a") as f:
-                f.write(json.dumps(row) + "\n")
-            say(
-                f"iteration {it.iteration:3d}/{spec.maxiter}: objective {it.value:.6g}, "
-                f"|projected gradient| {it.grad_norm:.3g}, step {it.step:.3g} "
-                f"({row['seconds']:.1f} s)"
+    x0 = spec.space.initial
+    screen = _screen(spec, out, state, say) if spec.screen else None
+    cands = [None] if screen is None else list(screen["starts"])
+    xs = [x0 if c is None else np.asarray(screen["x"][c]) for c in cands]
+    vg = value_and_grad(spec)
+    runs = [_refine(spec, vg, k, len(xs), x, rows, hist_path, say) for k, x in enumerate(xs)]
+    bests = [min(r["rows"], key=lambda row: row["objective"]) for r in runs]
+    finals = [np.asarray(b["x"]) for b in bests]
+    training, point = None, "refined"
+    if screen is None:  # one start: its best iterate by the objective (as before the screen)
+        chosen, by = 0, "objective"
+    else:  # the refined designs and their screened starts, judged by the training verdict
+        say(f"{spec.name}: {len(finals)} refined design(s) judged on the training states")
+        reasons = [admissible(spec, x) for x in finals]
+        ok = [k for k, r in enumerate(reasons) if r is None]
+        metrics: list[dict | None] = [None] * len(finals)
+        if ok:
+            vs = verdicts(
+                spec, np.stack([finals[k] for k in ok]), chunk_states=screen["chunk_states"]
             )
-
-        minimize_bounded(
-            vg,
-            start_x,
-            spec.space.lower,
-            spec.space.upper,
-            maxiter=spec.maxiter,
-            start=start,
-            on_iterate=record,
-        )
-        if rows:
-            rows[-1]["finished"] = True
-            hist_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    first, best = rows[0], min(rows, key=lambda r: r["objective"])
-    x_final = np.asarray(best["x"])
-    parts = {}
+            for k, v in zip(ok, vs, strict=True):
+                metrics[k] = verdict_metrics(v)
+        for k, r in enumerate(runs):
+            r["training"], r["reason"] = metrics[k], reasons[k]
+        # A refined design first: it wins a tie with its start. The starts stay in the pool
+        # because the smooth objective and the verdict disagree: in the shipped tuning all
+        # three refinements lowered the training clean share (docs/design.md).
+        pool = [(k, "refined") for k in range(len(runs))] + [
+            (k, "screened") for k in range(len(runs))
+        ]
+        scores = metrics + [screen["metrics"][c] for c in cands]
+        best = ranking(scores)[0]
+        (chosen, point), by = pool[best], "training verdict"
+        training = {"initial": screen["metrics"][0], "final": scores[best]}
+    # The chosen design: a start's best iterate, or (screened) its first.
+    last = bests[chosen] if point == "refined" else runs[chosen]["rows"][0]
+    x_final = np.asarray(last["x"])
+    parts, values = {}, {"final": last["objective"]}
     for label, x in (("initial", x0), ("final", x_final)):
-        _, p = objective(spec, jnp.asarray(x))
+        value, p = objective(spec, jnp.asarray(x))
         parts[label] = {k: float(p[k]) for k in ("recovery", "sp_penalty", "size")}
-    say(
-        f"{spec.name}: held-out check, {int(spec.held_out.states.in_workspace.sum())} states x "
-        "2 designs by full batch rollouts"
-    )
-    held = {"initial": evaluate(spec, x0), "final": evaluate(spec, x_final)}
+        values.setdefault(label, float(value))
+    if cands[0] in (None, 0):  # x0 started a run: its value as the optimiser saw it
+        values["initial"] = runs[0]["rows"][0]["objective"]
+    n_held = int(spec.held_out.states.in_workspace.sum())
+    say(f"{spec.name}: held-out check, {n_held} states x 2 designs by full batch rollouts")
+    v0 = evaluate_states(spec, x0)
+    v1 = v0 if np.array_equal(x_final, x0) else evaluate_states(spec, x_final)
+    held = {
+        "initial": verdict_metrics(v0),
+        "final": verdict_metrics(v1),
+        "paired": paired_verdict(v0, v1, intervals),
+    }
+    starts = []
+    for k, (r, b, c) in enumerate(zip(runs, bests, cands, strict=True)):
+        first = r["rows"][0]
+        row = {
+            "start": k,
+            "candidate": c,
+            "x_initial": first["x"],
+            "params_initial": first["params"],
+            "objective_initial": first["objective"],
+            "x_final": b["x"],
+            "params_final": b["params"],
+            "objective_final": b["objective"],
+            "iterations": r["rows"][-1]["iteration"],
+            "best_iteration": b["iteration"],
+            "optimizer": r["optimizer"],
+        }
+        if screen is not None:
+            row["training_initial"] = screen["metrics"][c]
+            row["training_final"] = r["training"]
+            row["not_admissible"] = r["reason"]
+        starts.append(row)
     result = {
         "name": spec.name,
         "version": __version__,
@@ -246,18 +382,52 @@ def run_tune(
         "params_initial": params_dict(spec, x0),
         "params_final": params_dict(spec, x_final),
         "x_initial": x0.tolist(),
-        "x_final": x_final.tolist(),
-        "objective_initial": first["objective"],
-        "objective_final": best["objective"],
+        "x_final": np.asarray(x_final).tolist(),
+        "objective_initial": values["initial"],
+        "objective_final": values["final"],
         "objective_parts": parts,
-        "iterations": rows[-1]["iteration"],
-        "best_iteration": best["iteration"],
+        "iterations": starts[chosen]["iterations"],
+        "best_iteration": starts[chosen]["best_iteration"],
+        "optimizer": runs[chosen]["optimizer"],
+        "starts": starts,
+        "chosen": {"start": chosen, "candidate": cands[chosen], "design": point, "by": by},
+        "screen": None if screen is None else _screen_table(spec, screen),
         "training_states": int(spec.training.states.in_workspace.sum()),
+        "training": training,
         "held_out": held,
         "seconds": time.perf_counter() - t_start,
     }
     (out / "result.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
+
+
+def _screen_table(spec: TuneSpec, screen: dict) -> dict:
+    """The screen for ``result.json``: every candidate with its params and training verdict."""
+    rows = []
+    for i, x in enumerate(np.asarray(screen["x"], float)):
+        m = screen["metrics"][i]
+        rows.append(
+            {
+                "candidate": i,
+                "x": x.tolist(),
+                "params": params_dict(spec, x),
+                "admissible": screen["reasons"][i] is None,
+                "not_admissible": screen["reasons"][i],
+                "training_clean_share": None if m is None else m["clean_share"],
+                "training_recovery_time_p95_s": None if m is None else m["recovery_time_p95_s"],
+                "training": m,
+            }
+        )
+    return {
+        "count": spec.screen,
+        "refine": spec.refine,
+        "seed": spec.screen_seed,
+        "ranked_by": "training clean share, then the smaller recovery time p95",
+        "order": list(screen["order"]),
+        "starts": list(screen["starts"]),
+        "seconds": screen["seconds"],
+        "candidates": rows,
+    }
 
 
 def sensitivity_markdown(sens: Sensitivity, top: int | None = None) -> str:

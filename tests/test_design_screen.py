@@ -1,0 +1,234 @@
+"""The tuner's screen, its optimiser status and its held-out verdict: the screen's table and
+choice by the training verdict, every start's optimiser status, the paired held-out verdict
+against the per-state rollouts, the batched verdict against one design at a time, and the
+refusal of held-out states that are training states.
+
+The problem is the one of tests/test_design.py (6 training and 6 held-out states, 1 s): the
+same compiled gradient and rollout (the session's compilation cache serves them)."""
+
+import contextlib
+import dataclasses
+import io
+import json
+import math
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxcable.cli import main
+from jaxcable.design.optimize import minimize_bounded
+from jaxcable.design.screen import candidates, rank_key, ranking, run_screen
+from jaxcable.design.tune import (
+    TuneSpec,
+    evaluate_states,
+    shared_states,
+    verdict_metrics,
+    verdicts,
+)
+from jaxcable.errors import ConfigError, InputError
+from jaxcable.io.design_file import load_tune
+
+ROOT = Path(__file__).resolve().parent.parent
+TUNE = ROOT / "sweeps" / "tune_safe_pose.toml"
+SMALL = ["states.count=6", "held_out.count=6", "simulation.duration=1.0"]
+# 4 candidates and the initial design, the best 2 refined by 2 iterations; batches of 6
+# states (the held-out rollout's compiled shape).
+SCREEN = [*SMALL, "optimizer.maxiter=2", "screen.refine=2", "run.chunk_states=6"]
+
+
+def _key(m):
+    """The verdict's order by hand: clean share up, then p95 down (NaN: the worst)."""
+    p95 = m["recovery_time_p95_s"]
+    return (m["clean_share"], -p95 if math.isfinite(p95) else -math.inf)
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_tune(TUNE, [*SCREEN, "screen.count=4"])
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("screen") / "tune"
+    args = ["tune", str(TUNE), "--out", str(out), "--no-progress", "--screen", "4"]
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main([*args, *(f"--set={s}" for s in SCREEN)]) == 0
+    result = json.loads((out / "result.json").read_text())
+    history = [json.loads(line) for line in (out / "history.jsonl").read_text().splitlines()]
+    return result, history, err.getvalue()
+
+
+def test_screen_table_and_the_choice_follow_the_training_verdict(run, spec):
+    result, history, _ = run
+    table = result["screen"]["candidates"]
+    assert len(table) == 5 and table[0]["x"] == spec.space.initial.tolist()
+    np.testing.assert_allclose([c["x"] for c in table], candidates(spec.space, 4, 0))
+    judged = [c for c in table if c["admissible"]]
+    assert len(judged) >= 3
+    for c in judged:
+        assert 0 <= c["training_clean_share"] <= 1
+        assert c["training"]["states"] == 6
+    # The starts are the best 2 candidates by the verdict, best first.
+    by_hand = sorted(judged, key=lambda c: (*(-k for k in _key(c["training"])), c["candidate"]))
+    assert result["screen"]["starts"] == [c["candidate"] for c in by_hand[:2]]
+    starts = result["starts"]
+    assert [s["candidate"] for s in starts] == result["screen"]["starts"]
+    for s in starts:
+        assert s["x_initial"] == table[s["candidate"]]["x"]
+        np.testing.assert_equal(s["training_initial"], table[s["candidate"]]["training"])
+        opt = s["optimizer"]
+        assert set(opt) >= {"success", "status", "message", "iterations", "evaluations"}
+        assert opt["status"] in (0, 1, 2) and opt["success"] == (opt["status"] == 0)
+        assert 1 <= opt["iterations"] <= 2 and opt["evaluations"] >= opt["iterations"]
+        assert opt["message"]
+        mine = [r for r in history if r["start"] == s["start"]]
+        assert [r["iteration"] for r in mine] == list(range(len(mine)))
+        assert mine[-1]["finished"] and mine[-1]["optimizer"] == opt
+        assert s["objective_final"] == min(r["objective"] for r in mine)
+    # The final design: the best training verdict (not the objective) among the refined
+    # designs, then their screened starts (a refined design wins a tie).
+    pool = [(s, "refined", s["training_final"]) for s in starts]
+    pool += [(s, "screened", s["training_initial"]) for s in starts]
+    assert all(m is not None for _, _, m in pool)  # all admissible here
+    i = max(range(len(pool)), key=lambda i: (_key(pool[i][2]), -i))
+    best, design, verdict = pool[i]
+    chosen = result["chosen"]
+    assert chosen["by"] == "training verdict"
+    assert (chosen["start"], chosen["design"]) == (best["start"], design)
+    assert result["x_final"] == best["x_final" if design == "refined" else "x_initial"]
+    assert result["optimizer"] == best["optimizer"]
+    np.testing.assert_equal(result["training"]["final"], verdict)
+    np.testing.assert_equal(result["training"]["initial"], table[0]["training"])
+
+
+def test_paired_held_out_verdict_matches_the_rollouts_state_by_state(run, spec):
+    result, _, err = run
+    held = result["held_out"]
+    p = held["paired"]
+    n = p["states"]
+    assert n == 6 == held["initial"]["states"]
+    gained, lost = p["not_to_clean"], p["clean_to_not"]
+    assert gained["count"] == len(gained["states"]) and lost["count"] == len(lost["states"])
+    assert p["both_clean"] + p["neither_clean"] + gained["count"] + lost["count"] == n
+    assert p["difference"] == pytest.approx((gained["count"] - lost["count"]) / n, abs=1e-15)
+    assert p["difference"] == pytest.approx(
+        p["final"]["clean_share"] - p["initial"]["clean_share"], abs=1e-15
+    )
+    for label in ("initial", "final"):
+        row = p[label]
+        assert row["clean_share"] == held[label]["clean_share"] == row["clean"] / n
+        lo, hi = row["clean_share_ci95"]
+        assert 0 <= lo <= row["clean_share"] <= hi <= 1
+        assert row["recovery_time_p95_s"] == held[label]["recovery_time_p95_s"]
+    lo, hi = p["difference_ci95"]
+    assert -1 <= lo <= p["difference"] <= hi <= 1
+    # Against the per-state verdicts of the two designs, rolled out again.
+    v0 = evaluate_states(spec, np.asarray(result["x_initial"]))
+    v1 = evaluate_states(spec, np.asarray(result["x_final"]))
+    assert lost["states"] == np.flatnonzero(v0.clean & ~v1.clean).tolist()
+    assert gained["states"] == np.flatnonzero(~v0.clean & v1.clean).tolist()
+    # Printed at the end: both designs and the paired difference.
+    assert "held-out verdict, the same 6 states" in err
+    assert f"{gained['count']} states not -> clean, {lost['count']} clean -> not" in err
+
+
+def test_batched_verdict_equals_one_design_at_a_time(spec):
+    xs = candidates(spec.space, 4, 0)[[0, 3]]  # two admissible designs (see the screen)
+    batched = verdicts(spec, xs, chunk_states=6)
+    for x, v in zip(xs, batched, strict=True):
+        alone = evaluate_states(spec, x, spec.training)
+        for a, b in zip(v, alone, strict=True):
+            np.testing.assert_array_equal(a, b)
+    # The two SPs give different verdicts on some state (each sample's own SP is used).
+    assert any(not np.array_equal(a, b) for a, b in zip(*batched, strict=True))
+
+
+def test_held_out_states_that_are_training_states_are_refused(tmp_path, spec):
+    # The same seed: one clear line naming the key and the fix, nothing written.
+    out = tmp_path / "t"
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        rc = main(["tune", str(TUNE), "--out", str(out), "--set=held_out.seed=21"])
+    lines = [line for line in err.getvalue().splitlines() if "error:" in line]
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err.getvalue()
+    assert "held_out.seed=21" in lines[0] and "training states" in lines[0]
+    assert "choose another seed" in lines[0] and not out.exists()
+    # Another count with the same seed: the held-out states would begin with the training ones.
+    with pytest.raises(ConfigError, match=r"held_out.seed=21.*begin with the training"):
+        load_tune(TUNE, [*SMALL, "held_out.count=12", "held_out.seed=21"])
+    with pytest.raises(ConfigError, match=r"\[held_out\] seed: is 22, the seed of the training"):
+        load_tune(TUNE, [*SMALL, "states.seed=22"])  # the file's held-out seed is 22
+    # Any shared state, however it came about: refused by the spec itself.
+    part = spec.training.states.take([4, 2])
+    assert shared_states(spec.training.states, part).tolist() == [0, 1]
+    assert shared_states(spec.training.states, spec.held_out.states).size == 0
+    held = dataclasses.replace(spec.held_out, states=part)
+    with pytest.raises(InputError, match=r"2 of the 2 held-out states are training states"):
+        TuneSpec(training=spec.training, held_out=held, space=spec.space)
+
+
+def test_screen_flag_and_table_are_checked(tmp_path):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), pytest.raises(SystemExit) as stop:
+        main(["tune", str(TUNE), "--out", str(tmp_path / "t"), "--screen", "-1"])
+    assert stop.value.code == 2 and not (tmp_path / "t").exists()
+    assert "--screen: expected an integer >= 0" in err.getvalue()
+    with pytest.raises(ConfigError, match=r"screen.refine=0: expected an integer >= 1"):
+        load_tune(TUNE, ["screen.refine=0"])
+    with pytest.raises(ConfigError, match=r"\[screen\] unknown key"):
+        load_tune(TUNE, ["screen.size=3"])
+
+
+def test_ranking_by_clean_share_then_p95():
+    def m(share, p95):
+        return {"clean_share": share, "recovery_time_p95_s": p95}
+
+    table = [m(0.5, 1.0), None, m(0.5, 0.8), m(0.75, 2.0), m(0.5, float("nan")), m(0.5, 0.8)]
+    # Higher share first; at equal share the smaller p95; NaN p95 (none reached) worst among
+    # equals; a tie keeps the earlier candidate; not admissible last.
+    assert ranking(table) == [3, 2, 5, 0, 4, 1]
+    assert rank_key(None) < rank_key(m(0.0, float("nan")))
+
+
+def test_optimizer_reports_scipy_status():
+    import jax
+
+    target = jnp.array([0.3, 2.0])  # the second coordinate beyond the box: a bound is active
+    vg = jax.jit(jax.value_and_grad(lambda x: jnp.sum((x - target) ** 2)))
+    done = minimize_bounded(vg, [0.5, 0.5], [0.0, 0.0], [1.0, 1.0], maxiter=30)
+    assert done.success and done.status == 0 and "converged" in done.message
+    np.testing.assert_allclose(done.last.x, [0.3, 1.0], atol=1e-6)
+    assert done.iterations == done.last.iteration and done.evaluations >= done.iterations
+    cut = minimize_bounded(vg, [0.5, 0.5], [0.0, 0.0], [1.0, 1.0], maxiter=1)
+    assert not cut.success and cut.status == 1 and cut.iterations == 1 and "limit" in cut.message
+    again = minimize_bounded(vg, [0.5, 0.5], [0.0, 0.0], [1.0, 1.0], maxiter=3, start=3)
+    assert again.as_dict() == {
+        "success": False,
+        "status": 1,
+        "message": "stopped: the start is at maxiter = 3",
+        "iterations": 0,
+        "evaluations": 0,
+    }
+
+
+def test_verdict_times_are_nan_where_the_sp_was_not_reached(spec):
+    v = verdicts(spec, spec.space.initial[None, :], chunk_states=6)[0]
+    m = verdict_metrics(v)
+    assert m["states"] == 6 and 0 <= m["clean_share"] <= m["reached_share"] <= 1
+    t = v.recovery_time_s[v.reached_sp]
+    assert np.all(np.isfinite(t)) and np.all(np.isnan(v.recovery_time_s[~v.reached_sp]))
+
+
+def test_screen_of_robot_floats_rolls_out_one_design_at_a_time():
+    act = load_tune(ROOT / "sweeps" / "tune_actuator.toml", [*SCREEN, "screen.count=2"])
+    rec = run_screen(act)
+    xs = rec["x"]
+    assert xs.shape == (3, 3) and rec["chunk_states"] == 6
+    assert np.all((xs >= act.space.lower) & (xs <= act.space.upper))
+    assert rec["reasons"][0] is None and rec["order"][: len(rec["starts"])] == rec["starts"]
+    # Candidate 0 (the initial design) as the held-out check rolls it out.
+    alone = verdict_metrics(evaluate_states(act, xs[0], act.training))
+    np.testing.assert_equal(rec["metrics"][0], alone)  # NaN p95 where no state reached
