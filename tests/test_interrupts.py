@@ -1,7 +1,7 @@
 """Ctrl-C and SIGTERM at any moment (start-up, compilation, computation, late in the writing)
 end a command with exit 130, one message (with the resume hint where a store holds chunks), no
 traceback and no crash; the store left behind resumes to the one an uninterrupted run writes.
-Each moment is tried 6 times, as subprocesses, two at a time (10 until 0.3: the suite must
+Each moment is tried 4 times, as subprocesses, two at a time (10 until 0.3: the suite must
 stay under 20 min)."""
 
 import signal
@@ -29,7 +29,7 @@ SWEEP = [
     "--no-progress",
 ]
 TOTAL = 2 * 481  # chunks
-RUNS = 6
+RUNS = 4
 
 
 def _done(path: Path) -> int:
