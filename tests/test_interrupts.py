@@ -1,7 +1,7 @@
 """Ctrl-C and SIGTERM at any moment (start-up, compilation, computation, late in the writing)
 end a command with exit 130, one message (with the resume hint where a store holds chunks), no
 traceback and no crash; the store left behind resumes to the one an uninterrupted run writes.
-Each moment is tried 4 times, as subprocesses, two at a time (10 until 0.3: the suite must
+Each moment is tried twice, as two subprocesses at once (10 times until 0.3: the suite must
 stay under 20 min)."""
 
 import signal
@@ -29,7 +29,7 @@ SWEEP = [
     "--no-progress",
 ]
 TOTAL = 2 * 481  # chunks
-RUNS = 4
+RUNS = 2
 
 
 def _done(path: Path) -> int:
@@ -143,7 +143,7 @@ def test_sweep_interrupted_with_ctrl_c(tmp_path, reference, name):
 
 @pytest.mark.slow
 def test_sweep_terminated(tmp_path, reference):
-    runs = _sweep_runs(tmp_path, "compute", sig=signal.SIGTERM, runs=4)
+    runs = _sweep_runs(tmp_path, "compute", sig=signal.SIGTERM, runs=2)
     for path, rc, err, reached in runs:
         _check(rc, err, resumable=True)
         assert reached and 0 < _done(path) < TOTAL

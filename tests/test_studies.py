@@ -4,10 +4,8 @@ paper case as a study state, the store (labels, resume after a kill, refusal of 
 netCDF), the plots and the CLI."""
 
 import json
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -203,50 +201,10 @@ def test_study_plots(small):
     assert len(plot_dataset(ds, "recovery_time").axes) == 13
 
 
-def _done(path):
-    try:
-        record = path / "_jaxcable" / "chunk_done"
-        return int(np.asarray(zarr.open_array(str(record), mode="r")[...]).sum())
-    except Exception:  # noqa: BLE001 - not created yet
-        return 0
-
-
-@pytest.mark.slow
-def test_killed_study_resumes_to_an_identical_store(tmp_path):
-    # One variant, 96 states: 6 chunks of 16 (one compilation, shared through the cache).
-    args = [
-        sys.executable,
-        "-m",
-        "jaxcable.cli",
-        "study",
-        str(SMALL),
-        "--no-progress",
-        "--set",
-        'planning.variants=["actuator"]',
-        "--set",
-        "states.count=96",
-    ]
-    ref = tmp_path / "ref.zarr"
-    out = subprocess.run([*args, "--out", str(ref)], cwd=ROOT, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    path = tmp_path / "s.zarr"
-    proc = subprocess.Popen(
-        [*args, "--out", str(path)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
-    deadline = time.time() + 300
-    while _done(path) < 2 and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)  # a hard interruption: no clean-up runs
-    proc.wait()
-    done = _done(path)
-    assert 2 <= done < 6, f"the study was not interrupted mid-way ({done} chunks done)"
-    with pytest.raises(StoreError, match="incomplete study"):
-        open_study(path)
-    out = subprocess.run([*args, "--out", str(path)], cwd=ROOT, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    assert f"{done} already present (resumed)" in out.stdout
-    a, b = open_study(path).load(), open_study(ref).load()
-    xr.testing.assert_identical(a, b)  # values, coordinates and attributes
+# A killed study resuming to an identical store: tests/test_runs.py (a --shard process killed
+# with SIGKILL and rerun gives the plain run's store; a Dask worker killed mid-chunk) and
+# tests/test_interrupts.py (a study interrupted by Ctrl-C). (A separate CLI kill-and-resume
+# test here, 71 s, was removed for the suite's 20 minutes.)
 
 
 # --------------------------------------------------------------------------- 2e8 states
