@@ -526,9 +526,9 @@ def _group(m: Metric) -> str:
 
 
 #: The non-final rows by accumulator group, in table order (``group -> rows``). The rollout
-#: carries one array per group (``(rows,)`` or ``(rows, 3)``), not one per row: 8 arrays
-#: instead of 31, folded with one ``where`` each (per-row folding cost ~20 % of a rollout's
-#: steady time on XLA:CPU, measured in 0.3.0: 192 against 240 rollouts/s without metrics).
+#: carries one ``(rows,)`` array per group, and per phase for a phased group (:func:`_keys`):
+#: 14 arrays instead of 31, each folded by one ``where``. (The metric update still costs
+#: ~25 % of a rollout's steady time on XLA:CPU: BENCHMARKS.md.)
 GROUPS: dict[str, tuple[Metric, ...]] = {}
 for _m in METRICS:
     if _m.reduce != "final":
