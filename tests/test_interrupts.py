@@ -21,14 +21,14 @@ SWEEP = [
     "sweep",
     FIG5,
     "--set",
-    "grid.x.num=481",
+    "grid.x.num=241",
     "--set",
     "grid.y.num=161",
     "--chunk-items",
     "161",
     "--no-progress",
 ]
-TOTAL = 2 * 481  # chunks
+TOTAL = 2 * 241  # chunks (481 columns until 0.3.1: the suite must stay under 20 min)
 RUNS = 2
 
 
@@ -83,7 +83,7 @@ def _moment(name: str, i: int, path: Path):
         return lambda err, dt: "limit pairs" in err
     if name == "compute":  # a few chunks on disk
         return lambda err, dt: _done(path) >= 3
-    return lambda err, dt: _done(path) >= 300 + 20 * i  # late: most of the way through
+    return lambda err, dt: _done(path) >= 150 + 10 * i  # late: a third of the way through
 
 
 def _sweep_runs(tmp_path, name: str, sig=signal.SIGINT, runs=RUNS):

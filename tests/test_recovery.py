@@ -28,7 +28,7 @@ from jaxcable.reference import connect_lp_highs, lcp_tensions
 ROOT = Path(__file__).resolve().parent.parent
 SWEEPS = ROOT / "sweeps"
 SP = jnp.array([0.55, 0.6, 0.3])
-sim = jax.jit(simulate)
+sim = simulate  # jitted: these tests and recovery_results (report) share its compilations
 
 
 # ------------------------------------------------------------------ workspace and safe pose

@@ -118,7 +118,8 @@ def test_batch_results_equal_single_simulate_runs(small, planning):
     loaded, ds = small
     spec = loaded.spec
     part = ds.isel(planning=spec.planning.index(planning))
-    settings = planning_settings(spec.settings, planning)
+    # The variant as data, as in the study: the three variants share one compilation.
+    settings = planning_settings(spec.settings, planning, among=spec.planning)
     cases = spec.states.cases()
     for i in range(24):  # 24 of the 48 states: all four broken cables
         case = jax.tree_util.tree_map(lambda x, i=i: x[i], cases)
@@ -217,6 +218,16 @@ HUGE = ["states.count=200000000", 'planning.variants=["actuator"]']
 _HUGE_SCRIPT = r"""
 import json, os, resource, sys, time
 t0 = time.perf_counter()
+def peak_gib():
+    # This process's peak RSS: VmHWM (Linux), which starts afresh at exec. ru_maxrss does
+    # not: Linux carries the forking process's peak over an exec, so a child of a pytest
+    # worker that had compiled for minutes read 3.5 GiB (0.44 GiB alone).
+    try:
+        with open("/proc/self/status") as fh:
+            kib = next(int(x.split()[1]) for x in fh if x.startswith("VmHWM:"))
+        return kib / 2**20
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 import jax
 jax.config.update("jax_enable_x64", True)
 if os.environ.get("JAXCABLE_CACHE_DIR"):
@@ -240,7 +251,7 @@ for k in (0, layout.plan.n_chunks - 1):
     values.update({n: cols[n] for n in chunk_coords(layout, k)})
     write_chunk(out, opened.layout, k, region, values)
 print(json.dumps({"ready_s": ready, "total_s": time.perf_counter() - t0,
-    "rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+    "rss_gib": peak_gib(),
     "chunks": layout.plan.n_chunks, "chunk": layout.plan.chunk[-1]}))
 """
 

@@ -198,9 +198,15 @@ def small():
 
 
 def _run(spec, planning, idx, **settings):
-    cases = spec.states.take(np.asarray(idx)).cases(jnp.float64)
-    st = dataclasses.replace(planning_settings(spec.settings, planning), **settings)
-    return jc.simulate_batch(spec.robot, cases, st), cases, st
+    """The states ``idx`` of the small study in a batch of 8 (padded with the last), the
+    variant as data as in the study: every run here shares one compilation."""
+    idx = np.asarray(idx)
+    padded = np.concatenate([idx, np.repeat(idx[-1:], 8 - len(idx))])
+    cases = spec.states.take(padded).cases(jnp.float64)
+    st = planning_settings(spec.settings, planning, among=spec.planning)
+    st = dataclasses.replace(st, **settings)
+    s = jc.simulate_batch(spec.robot, cases, st)
+    return jax.tree_util.tree_map(lambda x: x[: len(idx)], s), cases, st
 
 
 def test_iterative_fallback_within_the_limits_is_no_violation(small):
