@@ -1,58 +1,130 @@
-r"""Rollouts per second of `simulate_batch` for one tree (the importable `jaxcable`), to compare
-releases in one run: run it once per tree, one after the other, e.g.
+r"""Rollouts per second of `simulate_batch`, this tree against a baseline commit, paired and
+interleaved in one process:
 
-    git worktree add /tmp/v02 8043bf6
-    PYTHONPATH=/tmp/v02 .venv/bin/python benchmarks/rollout_rate.py 2048
-    .venv/bin/python benchmarks/rollout_rate.py 2048
+    .venv/bin/python benchmarks/rollout_rate.py                    # 2048 states, 0.2, 6 rounds
+    .venv/bin/python benchmarks/rollout_rate.py --states 1024 --baseline 8043bf6 --rounds 8
 
-2048 seeded random failure states of cable 3 (positions in the frame, 0-1 m/s, failure at
-0.5 s), the paper case's strategy; first call (compile + run) and steady (best of 2) apart.
+The baseline is extracted with ``git archive`` into a temporary folder and imported under
+another package name (``jaxcable_base``: its own ``import jaxcable`` lines rewritten), so both
+trees are compiled in this process and run alternately, round after round, on the same states
+(2048 seeded random failure states of cable 3: positions in the frame, 0-1 m/s, failure at
+0.5 s; the paper case's strategy). The figure is the median over rounds of the per-round ratio
+(now / baseline, steady wall time): a load that changes during the run (this machine varies
+by ~30 % from minute to minute) moves both trees of a round alike, where two runs one after
+the other compare two different machines. Compile times (the first call) are reported apart.
 """
 
+from __future__ import annotations
+
+import argparse
+import importlib
+import io
 import json
+import re
+import subprocess
 import sys
+import tarfile
+import tempfile
 import time
+from pathlib import Path
 
-import jax
+ROOT = Path(__file__).resolve().parent.parent
+CASE = ROOT / "sweeps" / "paper_case.toml"
 
-jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 
-import jaxcable as jc  # noqa: E402
-from jaxcable.recovery.rollout import simulate_batch  # noqa: E402
+def _baseline_package(commit: str, folder: Path) -> str:
+    """Extract ``commit``'s ``jaxcable/`` into ``folder/jaxcable_base`` (imports rewritten)."""
+    raw = subprocess.run(
+        ["git", "archive", commit, "jaxcable"], cwd=ROOT, capture_output=True, check=True
+    ).stdout
+    with tarfile.open(fileobj=io.BytesIO(raw)) as tar:
+        tar.extractall(folder, filter="data")
+    src = folder / "jaxcable"
+    word = re.compile(r"\bjaxcable\b")  # imports, and resource names such as "jaxcable.examples"
+    for path in src.rglob("*.py"):
+        path.write_text(word.sub("jaxcable_base", path.read_text()))
+    src.rename(folder / "jaxcable_base")
+    return "jaxcable_base"
 
-cf = jc.load_case(
-    str(__import__("pathlib").Path(__file__).resolve().parent.parent / "sweeps" / "paper_case.toml")
-)
-rng = np.random.default_rng(0)
-n = int(sys.argv[1])
-r = np.stack([rng.uniform(0.3, 2.1, n), rng.uniform(0.3, 1.3, n), rng.uniform(0.2, 0.6, n)], 1)
-d = rng.normal(size=(n, 3))
-d /= np.linalg.norm(d, axis=1, keepdims=True)
-v = d * rng.uniform(0, 1, (n, 1))
-cases = jc.FailureCase(
-    r_fail=jnp.asarray(r),
-    v_fail=jnp.asarray(v),
-    t_fail=jnp.full(n, 0.5),
-    sp=jnp.tile(jnp.asarray(cf.case.sp), (n, 1)),
-    broken=jnp.full(n, 2, jnp.int32),
-)
-t = time.perf_counter()
-jax.block_until_ready(simulate_batch(cf.robot, cases, cf.settings))
-c = time.perf_counter() - t
-best = 1e9
-for _ in range(2):
-    t = time.perf_counter()
-    jax.block_until_ready(simulate_batch(cf.robot, cases, cf.settings))
-    best = min(best, time.perf_counter() - t)
-print(
-    json.dumps(
-        {
-            "tree": jc.__file__,
-            "first_s": round(c, 2),
-            "steady_s": round(best, 3),
-            "rollouts_per_s": round(n / best, 1),
-        }
+
+def _program(pkg, r, v):
+    """The compiled batch rollout of package ``pkg`` for the states ``(r, v)``, and its
+    first-call time [s]."""
+    import jax
+    import jax.numpy as jnp
+
+    rollout = importlib.import_module(f"{pkg.__name__}.recovery.rollout")
+    cf = pkg.load_case(str(CASE))
+    n = len(r)
+    cases = pkg.FailureCase(
+        r_fail=jnp.asarray(r),
+        v_fail=jnp.asarray(v),
+        t_fail=jnp.full(n, 0.5),
+        sp=jnp.tile(jnp.asarray(cf.case.sp), (n, 1)),
+        broken=jnp.full(n, 2, jnp.int32),
     )
-)
+    t = time.perf_counter()
+    compiled = jax.jit(lambda c: rollout.rollout(cf.robot, c, cf.settings)[1]).lower(cases)
+    compiled = compiled.compile()
+    out = jax.block_until_ready(compiled(cases))
+    first = time.perf_counter() - t
+    return (lambda: jax.block_until_ready(compiled(cases))), first, out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--states", type=int, default=2048)
+    parser.add_argument("--baseline", default="8043bf6", help="the commit to compare with (0.2)")
+    parser.add_argument("--rounds", type=int, default=6)
+    args = parser.parse_args()
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    import jaxcable
+
+    rng = np.random.default_rng(0)
+    n = args.states
+    r = np.stack([rng.uniform(0.3, 2.1, n), rng.uniform(0.3, 1.3, n), rng.uniform(0.2, 0.6, n)], 1)
+    d = rng.normal(size=(n, 3))
+    v = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0, 1, (n, 1))
+    with tempfile.TemporaryDirectory() as tmp:
+        sys.path.insert(0, tmp)
+        base = importlib.import_module(_baseline_package(args.baseline, Path(tmp)))
+        trees = {"baseline": base, "now": jaxcable}
+        runs, first, clean = {}, {}, {}
+        for name, pkg in trees.items():
+            jax.clear_caches()
+            runs[name], first[name], out = _program(pkg, r, v)
+            clean[name] = float(np.mean(np.asarray(out.clean)))
+        steady = {name: [] for name in trees}
+        for k in range(args.rounds):
+            order = list(trees) if k % 2 == 0 else list(trees)[::-1]
+            for name in order:
+                t = time.perf_counter()
+                runs[name]()
+                steady[name].append(time.perf_counter() - t)
+            print(f"round {k + 1}: " + ", ".join(f"{m} {steady[m][-1]:.2f} s" for m in trees))
+    ratio = np.asarray(steady["now"]) / np.asarray(steady["baseline"])
+    result = {
+        "machine": f"{jax.devices()[0].platform}, {jax.device_count()} device(s)",
+        "jax": jax.__version__,
+        "states": n,
+        "baseline": args.baseline,
+        "first_call_s": {m: round(first[m], 1) for m in trees},
+        "steady_s_median": {m: round(float(np.median(steady[m])), 3) for m in trees},
+        "rollouts_per_s_median": {m: round(n / float(np.median(steady[m])), 1) for m in trees},
+        "ratio_now_over_baseline": {
+            "median": round(float(np.median(ratio)), 3),
+            "min": round(float(ratio.min()), 3),
+            "max": round(float(ratio.max()), 3),
+        },
+        "clean_share": clean,
+    }
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -168,8 +168,10 @@ def _parts(loaded, n: int, repeats: int) -> dict:
         st = jax.vmap(lambda s_, a_, b_: plant_integrate(s_, a_, b_, 2.5e-4))(cr.plant, rdd, thdd)
         return cr._replace(plant=st, taut=taut)
 
+    ctx = ro.StepContext(robot, settings, jnp.asarray(0.6), 1.0 / settings.rate, 1)
+
     def sense(cr):
-        s = jax.vmap(lambda c, l, cr_: ro._sense(robot, settings, c, l, cr_, 0.6))(cases, l0, cr)
+        s = jax.vmap(lambda c, l, cr_: ro.sense(ctx, c, l, cr_))(cases, l0, cr)
         return cr._replace(r_est=s.r_est + 1e-12 * s.v_est)
 
     def limits(cr):

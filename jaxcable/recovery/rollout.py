@@ -707,15 +707,23 @@ def _step(robot, settings, block, cases, l0, carry: Carry, k, record: bool):
     r"""One control step of the whole batch (batch axis last everywhere): the stages in order."""
     dt = 1.0 / settings.rate
     ctx = StepContext(robot, settings, k * dt, dt, block)
-    sensed = _vm(lambda c, l_, cr: sense(ctx, c, l_, cr))(cases, l0, carry)
-    lout = plan_events(ctx, cases, carry, sensed)
-    tr = _vm(lambda cr, s, lo: transition(ctx, cr, s, lo))(carry, sensed, lout)
-    conn = connecting_path(ctx, cases, sensed, tr)
-    cmd = _vm(lambda c, s, tr_, a, cn: command(ctx, c, s, tr_, a, cn))(
-        cases, sensed, tr, lout.a_along, conn
-    )
-    pl = plant_substeps(ctx, cases, l0, carry, cmd)
-    acc, since = _vm(lambda *a: update_metrics(ctx, *a))(cases, carry, tr, lout, conn, cmd, pl)
+    # Each stage under its own name scope: profiles and HLO dumps name the stage of every op.
+    with jax.named_scope("sense"):
+        sensed = _vm(lambda c, l_, cr: sense(ctx, c, l_, cr))(cases, l0, carry)
+    with jax.named_scope("plan_events"):
+        lout = plan_events(ctx, cases, carry, sensed)
+    with jax.named_scope("transition"):
+        tr = _vm(lambda cr, s, lo: transition(ctx, cr, s, lo))(carry, sensed, lout)
+    with jax.named_scope("connecting_path"):
+        conn = connecting_path(ctx, cases, sensed, tr)
+    with jax.named_scope("command"):
+        cmd = _vm(lambda c, s, tr_, a, cn: command(ctx, c, s, tr_, a, cn))(
+            cases, sensed, tr, lout.a_along, conn
+        )
+    with jax.named_scope("plant_substeps"):
+        pl = plant_substeps(ctx, cases, l0, carry, cmd)
+    with jax.named_scope("update_metrics"):
+        acc, since = _vm(lambda *a: update_metrics(ctx, *a))(cases, carry, tr, lout, conn, cmd, pl)
     new = Carry(
         plant=pl.state,
         taut=pl.taut,
