@@ -255,7 +255,7 @@ CASES = {
     ),
     "simulate: 8-cable robot, iterative connecting path": (
         ["simulate", "c8.toml", "--set", 'strategy.connecting="iterative"'],
-        ["4 cables"],
+        ["connecting", "3 live cables", 'connecting = "lp"'],
         {
             "r8.toml": _robot_file(
                 "[[0,0,0],[2,0,0],[2,2,0],[0,2,0],[0,0,2],[2,0,2],[2,2,2],[0,2,2]]"
@@ -357,6 +357,16 @@ CASES = {
     "study: NaN safe pose": (
         ["study", STUDY, "--out", "s.zarr", "--set", "safe_pose.position=[nan, 0, 0]"],
         ["--set safe_pose.position", "finite"],
+        {},
+    ),
+    "study: bad --dtype": (
+        ["study", STUDY, "--out", "s.zarr", "--dtype", "float16"],
+        ["dtype", "'float16'", "--dtype float32"],
+        {},
+    ),
+    "study: bad [run] dtype": (
+        ["study", STUDY, "--out", "s.zarr", "--set", 'run.dtype="half"'],
+        ["run.dtype", '"float32"'],
         {},
     ),
     "study: out is a sweep store": (

@@ -102,6 +102,7 @@ from jaxcable.recovery.plant import (
     plant_tensions_warm,
     rest_state,
 )
+from jaxcable.recovery.redundant import connect_lp_general, distribute_exact
 from jaxcable.recovery.types import (
     PLANNING,
     REACHED_POS,
@@ -292,7 +293,17 @@ def _limits_fn(robot, broken, settings):
 
 
 def _connect_fn(robot, settings):
+    m = robot.n_cables
+
     def with_(connect, actuator):
+        if connect == "lp" and m > 4:  # more than three live cables: the general LP (exact)
+
+            def general(r, v, sp, broken):
+                return connect_lp_general(
+                    robot, r, v, sp, jnp.arange(m) == broken, actuator=actuator
+                )
+
+            return general
         if connect == "lp":
             return partial(connect_lp, robot, actuator=actuator)
         return partial(connect_iterative, robot, angles=settings.angles, actuator=actuator)
@@ -502,10 +513,19 @@ def command(ctx: StepContext, case, s: Sensed, tr: Transition, a_along, cn: Conn
         [a_nom, cn.force / robot.mass, a_line],
         a_hold,
     )
-    tau_raw, tau_cmd, shortfall, short_sq = _distribute(robot, r_est, a, alive_c)
+    if m > 4:
+        # More than three live cables (issue 17): the tensions closest to the middle of the
+        # bounds that give the force exactly (jaxcable.recovery.redundant); where none exists,
+        # the clipped minimum-norm ones, as with three (counted as clipped, sized as shortfall).
+        dist = distribute_exact(robot, r_est, a, alive_c, fallback=False)
+        tau_cmd, shortfall = dist.tau, dist.shortfall
+        short_sq, dist_clipped = shortfall * shortfall, ~dist.feasible
+    else:
+        tau_raw, tau_cmd, shortfall, short_sq = _distribute(robot, r_est, a, alive_c)
+        dist_clipped = rany(jnp.abs(tau_raw - tau_cmd) > _CLIP_EPS)
     use_conn = (ph == Phase.CONNECTING) & cn.ok
     tau_cmd = jnp.where(use_conn, cn.tau, tau_cmd)
-    clipped = ~use_conn & rany(jnp.abs(tau_raw - tau_cmd) > _CLIP_EPS)
+    clipped = ~use_conn & dist_clipped
     shortfall = jnp.where(use_conn, 0.0, shortfall)
     short_sq = jnp.where(use_conn, 0.0, short_sq)
     # The acceleration the (clipped) tensions give: the torques of eq. 7 are computed for it,

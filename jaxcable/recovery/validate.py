@@ -12,23 +12,33 @@ from jaxcable.recovery.types import FailureCase, Settings
 
 __all__ = ["check_robot_supported", "check_case", "SUPPORTED_CABLES"]
 
-#: The recovery strategy (the connecting path of eq. 18 and section 3.1.2, the tension
-#: distribution, the sensing) is written for the paper's robot kind: a point mass with 4 cables,
-#: 3 of them live after one breaks.
-SUPPORTED_CABLES = 4
+#: The robots the recovery strategy simulates: point masses with 4 to 8 cables, one of them
+#: broken. With 4 (the paper's kind) every stage is the paper's; with 5-8 the tensions and the
+#: connecting-path LP are those of :mod:`jaxcable.recovery.redundant` (exact for any number of
+#: live cables), and the iterative connecting path (written for 3 live cables) is refused.
+SUPPORTED_CABLES = (4, 5, 6, 7, 8)
 
 
-def check_robot_supported(robot: CableRobot) -> None:
+def check_robot_supported(robot: CableRobot, settings: Settings | None = None) -> None:
     r"""Raise :class:`~jaxcable.errors.InputError` (naming the field) if the recovery cannot
-    simulate this robot: it needs 4 cables (3 live after the failure) and motors with positive
-    inertia (the plant integrates the motor dynamics of eq. 5)."""
+    simulate this robot: it needs 4 to 8 cables (3 to 7 live after one breaks), motors with
+    positive inertia (the plant integrates the motor dynamics of eq. 5) and, with more than 4
+    cables, the LP connecting path (``settings.connect``)."""
     m = robot.n_cables
-    if m != SUPPORTED_CABLES:
+    if m not in SUPPORTED_CABLES:
         raise InputError(
-            f"anchors: the recovery strategy supports robots with {SUPPORTED_CABLES} cables "
-            f"(3 live after one breaks, as in the paper); this robot has {m}",
-            fix="use a 4-cable robot (the acceleration limits and maps support any number)",
+            f"anchors: the recovery strategy supports robots with 4 to 8 cables (one breaks); "
+            f"this robot has {m}",
+            fix="use a robot with 4 to 8 cables (the acceleration limits and maps support any "
+            "number)",
             field="anchors",
+        )
+    if settings is not None and m > 4 and settings.connect != "lp":
+        raise InputError(
+            f"connecting: the iterative connecting path (section 3.1.2) is written for 3 live "
+            f"cables; this robot has {m - 1} after the failure",
+            fix='use connecting = "lp" (exact for any number of live cables)',
+            field="connecting",
         )
     if np.any(np.asarray(robot.jm) <= 0):
         raise InputError(
@@ -44,7 +54,7 @@ def check_case(robot: CableRobot, case: FailureCase, settings: Settings | None =
     ``t_fail``, ``duration``) and the fix. The safe pose must be inside the frame and in the
     residual static workspace (tensions within ``[tau_min, tau_max]`` hold it there with the
     broken cable at zero)."""
-    check_robot_supported(robot)
+    check_robot_supported(robot, settings)
     m = robot.n_cables
     broken = np.asarray(case.broken)
     if broken.shape != () or not np.issubdtype(broken.dtype, np.integer) or not 0 <= broken < m:
