@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import os
 import signal
 import sys
@@ -259,6 +260,13 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         metavar="N",
         help="failure states per chunk (default from the file or 2048)",
+    )
+    st.add_argument(
+        "--dtype",
+        default=None,
+        metavar="DTYPE",
+        help="float64 or float32 for the rollouts and the stored metrics (default from the "
+        "file's [run] dtype or float64; float32's error: docs/studies.md)",
     )
     st.add_argument(
         "--keep-trajectories",
@@ -643,13 +651,18 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from jaxcable.runs import keep_trajectories, run_study
     from jaxcable.studies.engine import FORMAT as STUDY_FORMAT
     from jaxcable.studies.engine import study_layout
+    from jaxcable.studies.spec import check_dtype
 
     _positive(parser, "--chunk-states", args.chunk_states)
     _positive(parser, "--decimate", args.decimate)
+    if args.dtype is not None:
+        check_dtype(args.dtype)  # refused before the file is read
     dask, shard = _where(args, parser)
     with _reading(args.config):
         loaded = load_study(args.config, args.overrides)
     spec = loaded.spec
+    if args.dtype is not None and args.dtype != spec.dtype:
+        spec = dataclasses.replace(spec, dtype=args.dtype)
     keep = _indices(parser, args.keep_trajectories, spec.states.n)
     chunk = args.chunk_states or loaded.chunk_states
     check_output(args.out, overwrite=args.overwrite, expect=STUDY_FORMAT)
@@ -660,7 +673,8 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     print(
         f"{spec.name}: {spec.states.n:,} failure states{flagged} x {len(spec.planning)} planning "
         f"variant(s) {list(spec.planning)} = {layout.plan.n_items:,} rollouts in "
-        f"{layout.plan.n_chunks} chunk(s), {len(devices)} {devices[0].platform} device(s)",
+        f"{layout.plan.n_chunks} chunk(s), {len(devices)} {devices[0].platform} device(s), "
+        f"{spec.dtype}",
         file=sys.stderr,
     )
     _RESUME["hint"] = f"finished chunks are kept in {args.out}; run the same command to resume"

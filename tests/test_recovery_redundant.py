@@ -84,3 +84,19 @@ def test_iterative_connecting_path_is_refused_with_more_than_four_cables():
     st = jc.recovery.Settings(duration=2.0, connect="iterative")
     with pytest.raises(InputError, match='3 live cables.*connecting = "lp"'):
         check_case(ROBOT, CASES[0], st)
+
+
+def test_a_study_of_an_eight_cable_robot_refuses_the_iterative_variant():
+    from jaxcable.studies.spec import StudySpec
+    from jaxcable.studies.states import FailureStates
+
+    states = FailureStates(
+        r_fail=np.array([[1.3, 1.0, 1.1]]),
+        v_fail=np.zeros((1, 3)),
+        t_fail=np.array([0.5]),
+        broken=np.array([0]),
+        sp=np.ones((1, 3)),
+        in_workspace=np.array([True]),
+    )
+    with pytest.raises(InputError, match="'iterative' uses the iterative connecting path"):
+        StudySpec(ROBOT, states, SETTINGS, planning=("actuator", "iterative"), sp={0: np.ones(3)})

@@ -431,6 +431,17 @@ def _open_existing(path: Path, layout: ResultLayout, what: str):
             fix="choose another path or pass overwrite=True to replace it",
             cli_fix="choose another --out or pass --overwrite to replace it",
         ) from None
+    want = layout.attrs.get("dtype")
+    # Stores written before the dtype was recorded are float64.
+    if want is not None and attrs.get("dtype", "float64") != want:
+        raise StoreError(
+            f"{path}: holds a {attrs.get('dtype', 'float64')} {what}, not a {want} one: a "
+            "resumed run keeps the dtype it started with",
+            fix=f"choose another path, resume with dtype={attrs.get('dtype', 'float64')!r}, or "
+            "pass overwrite=True to replace it",
+            cli_fix=f"choose another --out, resume with --dtype {attrs.get('dtype', 'float64')}, "
+            "or pass --overwrite to replace it",
+        )
     if attrs.get("fingerprint") != layout.fingerprint:
         name = attrs.get(f"{what}_name") or attrs.get("title", "?")
         source = attrs.get(f"{what}_source") or "Python"

@@ -35,7 +35,7 @@ from jaxcable.io.toml import (
 from jaxcable.limits.workspace import slice_barycentre
 from jaxcable.recovery.types import PLANNING
 from jaxcable.recovery.validate import check_robot_supported
-from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, PARAM_UNITS, StudySpec
+from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, DTYPES, PARAM_UNITS, StudySpec
 from jaxcable.studies.states import DIRECTIONS, SAMPLINGS, Interval, Levels, StateSampling
 
 __all__ = ["StudyFile", "load_study", "study_from_dict", "STUDY_DOC"]
@@ -238,8 +238,9 @@ def study_from_dict(
         Axis(k, axis_values(v, source, ("params", k)), PARAM_UNITS[k]) for k, v in ptab.items()
     )
     settings = settings_from_tables(data, source)
-    run = table(data, "run", ("chunk_states",), source)
+    run = table(data, "run", ("chunk_states", "dtype"), source)
     chunk = as_int(run, "chunk_states", source, ("run",)) if "chunk_states" in run else None
+    dtype = as_str(run, "dtype", source, ("run",), DTYPES) if "dtype" in run else "float64"
     try:
         states = sampling.lazy(robot, sp)
     except InputError as err:
@@ -251,6 +252,7 @@ def study_from_dict(
         "broken": ("states", "broken"),
         "planning": ("planning", "variants"),
         "duration": ("simulation", "duration"),
+        "dtype": ("run", "dtype"),
         **{f"params.{p.name}": ("params", p.name) for p in params},
     }
     try:
@@ -261,6 +263,7 @@ def study_from_dict(
             planning=tuple(variants),
             params=params,
             sp=sp,
+            dtype=dtype,
             name=data.get("name", Path(source.path).stem),
             description=data.get("description", ""),
             text=text,

@@ -110,6 +110,15 @@ def _live_data(robot: CableRobot, r, v, broken):
     return idx, u, par, k, kappa
 
 
+def _vertex_rtol(dtype) -> float:
+    r"""The slack a vertex of the connecting LP may miss a row by, relative to ``1 + |gamma|``:
+    1e-9 in float64 (as before); in float32 a vertex's slack carries rounding of ~``eps``
+    times the rows' terms (tensions of ~100 N), far above 1e-9, and with 1e-9 most vertices
+    failed (on 16 states of ``failure_study_small.toml``, 1 clean in float32 against 15 in
+    float64), so 1e3 ``eps`` there (1.2e-4)."""
+    return max(1e-9, 1e3 * float(jnp.finfo(dtype).eps))
+
+
 def _tensions(u, rhs):
     """``tau`` with ``S tau = rhs`` for the 3 live cables (``S`` has columns ``u_l``)."""
     return solve3(u.T, rhs)
@@ -145,7 +154,7 @@ def connect_lp(robot: CableRobot, r, v, sp, broken, *, actuator: bool = True) ->
     p = (gamma[i] * beta[j] - gamma[j] * beta[i]) / det_s
     q = (alpha[i] * gamma[j] - alpha[j] * gamma[i]) / det_s
     slack = gamma[None, :] - alpha[None, :] * p[:, None] - beta[None, :] * q[:, None]
-    tol = 1e-9 * (1.0 + jnp.abs(gamma))[None, :]
+    tol = _vertex_rtol(r.dtype) * (1.0 + jnp.abs(gamma))[None, :]
     feasible = good & jnp.all(slack >= -tol, axis=1)
     score = jnp.where(feasible, -q - TIE * p, -jnp.inf)
     best = jnp.argmax(score)

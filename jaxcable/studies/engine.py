@@ -8,10 +8,17 @@ current one is copied back; :func:`compute` keeps the results in memory. States 
 nominal workspace are not simulated: their places in a chunk are filled with a copy of a state
 that is (the chunk keeps its compiled shape) and their metrics are the fill values (NaN,
 False, -1), flagged by ``simulated``.
+
+A study of ``dtype="float32"`` casts the robot, the settings and the states to float32
+(:func:`cast_floats`) and traces its rollout with 64-bit types disabled
+(:func:`study_precision`), so that no constant of the rollout promotes it back to float64
+while the process runs in float64 (the command line enables it); its float metrics are stored
+as float32.
 """
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 
 import jax
@@ -24,25 +31,59 @@ from jaxcable.model.robot import robot_dict
 from jaxcable.recovery.metrics import SUMMARY_FIELDS, store_variables
 from jaxcable.recovery.rollout import simulate_batch
 from jaxcable.recovery.types import planning_settings
-from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, PARAM_UNITS, StudySpec
+from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, DTYPES, PARAM_UNITS, StudySpec
 from jaxcable.studies.states import state_coords
 
-__all__ = ["FORMAT", "METRICS", "study_layout", "iter_study_chunks", "compute"]
+__all__ = [
+    "FORMAT",
+    "METRICS",
+    "study_layout",
+    "iter_study_chunks",
+    "compute",
+    "cast_floats",
+    "study_precision",
+]
 
 FORMAT = "jaxcable-study/2"  # 2: the metrics table of 0.3 (per phase), labels by name
 
 #: Every :class:`~jaxcable.recovery.types.Summary` field (the metrics table,
 #: :data:`jaxcable.recovery.metrics.METRICS`), and ``simulated``.
 METRICS = (*SUMMARY_FIELDS, "simulated")
+_SIMULATED = (np.dtype(bool), False, {"long_name": "rolled out (in the nominal workspace)"})
 _VARIABLES = {
-    **store_variables(),
-    "simulated": (np.dtype(bool), False, {"long_name": "rolled out (in the nominal workspace)"}),
+    dtype: {**store_variables(float_dtype=np.dtype(dtype)), "simulated": _SIMULATED}
+    for dtype in DTYPES
 }
 
 
-def _variable(name: str) -> Variable:
-    dtype, fill, attrs = _VARIABLES[name]
-    return Variable(dtype, fill, dict(attrs))
+def _variable(name: str, dtype: str = "float64") -> Variable:
+    dt, fill, attrs = _VARIABLES[dtype][name]
+    return Variable(dt, fill, dict(attrs))
+
+
+def cast_floats(tree, dtype):
+    r"""Every float leaf of the PyTree ``tree`` (JAX or NumPy arrays, Python floats) as a JAX
+    array of ``dtype``; integer and bool leaves and static fields unchanged. For a robot,
+    :class:`~jaxcable.recovery.Settings` or a :class:`~jaxcable.recovery.FailureCase`."""
+
+    def cast(x):
+        if isinstance(x, float) or (
+            hasattr(x, "dtype") and jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
+        ):
+            return jnp.asarray(x, dtype)
+        return x
+
+    return jax.tree_util.tree_map(cast, tree)
+
+
+def study_precision(dtype: str):
+    r"""The context a study of ``dtype`` traces and dispatches its rollouts in: for float32,
+    JAX's 64-bit types disabled (:func:`jax.enable_x64` ``(False)``, this thread only): with
+    float64 enabled, constants of the rollout made without a dtype (``jnp.array([1.0, 0,
+    0])`` in the line planner, the first that strict promotion reports) would be float64 and
+    promote the float32 carry of the time loop, which ``lax.scan`` refuses. For float64,
+    nothing (as before)."""
+    return jax.enable_x64(False) if dtype == "float32" else contextlib.nullcontext()
 
 
 def study_layout(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES) -> ResultLayout:
@@ -80,13 +121,14 @@ def study_layout(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES) -> R
         "safe_poses": {str(b + 1): np.asarray(p).tolist() for b, p in sorted(spec.sp.items())},
         "planning_variants": list(spec.planning),
         "units": "SI: m, m/s, s, N, N m",
+        "dtype": spec.dtype,
     }
     return ResultLayout(
         format=FORMAT,
         fingerprint=spec.fingerprint(),
         dims=spec.dims,
         plan=plan,
-        variables={name: _variable(name) for name in METRICS},
+        variables={name: _variable(name, spec.dtype) for name in METRICS},
         coords=coords,
         attrs=attrs,
     )
@@ -108,7 +150,6 @@ def iter_study_chunks(
     chunks = list(range(plan.n_chunks)) if chunks is None else list(chunks)
     n_outer = len(spec.params)
     size = plan.chunk[-1]
-    dtype = jnp.result_type(float)
 
     def dispatch(k):
         region = plan.region(k)
@@ -121,13 +162,20 @@ def iter_study_chunks(
         run = np.flatnonzero(states.in_workspace)
         if len(run) == 0:
             return k, region, states, run, None
-        cases = states.take(_pad(run, size)).cases(dtype)
-        robot = jax.tree_util.tree_map(jnp.asarray, spec.robot_at(values))
-        # The planning variant as data: every variant of the study shares one compilation.
-        settings = planning_settings(
-            spec.settings_at(planning, values), planning, among=spec.planning
-        )
-        return k, region, states, run, simulate_batch(robot, cases, settings, devices=devices)
+        # The states are made (and checked against the workspace) as in float64; only the
+        # rollout runs in the study's dtype.
+        with study_precision(spec.dtype):
+            dtype = jnp.result_type(float)  # float32 under study_precision("float32")
+            cases = states.take(_pad(run, size)).cases(dtype)
+            robot = jax.tree_util.tree_map(jnp.asarray, spec.robot_at(values))
+            # The planning variant as data: every variant of the study shares one compilation.
+            settings = planning_settings(
+                spec.settings_at(planning, values), planning, among=spec.planning
+            )
+            if spec.dtype != "float64":  # float64: the leaves as before (Python floats weak)
+                robot, settings = cast_floats(robot, dtype), cast_floats(settings, dtype)
+            summary = simulate_batch(robot, cases, settings, devices=devices)
+        return k, region, states, run, summary
 
     def collect(pending):
         k, region, states, run, summary = pending
@@ -135,7 +183,7 @@ def iter_study_chunks(
         shape = tuple(s.stop - s.start for s in region)
         out = {}
         for name in METRICS:
-            var = _variable(name)
+            var = _variable(name, spec.dtype)
             arr = np.full(n, var.fill, var.dtype)
             if name == "simulated":
                 arr[run] = True

@@ -25,7 +25,15 @@ from jaxcable.recovery.types import PLANNING, Settings, planning_settings
 from jaxcable.recovery.validate import check_robot_supported
 from jaxcable.studies.states import BLOCK_STATES, FailureStates, SampledStates
 
-__all__ = ["StudySpec", "ROBOT_PARAMS", "SETTINGS_PARAMS", "PARAM_UNITS", "DEFAULT_CHUNK_STATES"]
+__all__ = [
+    "StudySpec",
+    "ROBOT_PARAMS",
+    "SETTINGS_PARAMS",
+    "PARAM_UNITS",
+    "DEFAULT_CHUNK_STATES",
+    "DTYPES",
+    "check_dtype",
+]
 
 #: Robot fields that a study may sweep as a dimension (set for every cable).
 ROBOT_PARAMS = {
@@ -54,6 +62,20 @@ PARAM_UNITS = {**ROBOT_PARAMS, **SETTINGS_PARAMS}
 #: States per chunk: large enough to amortise the per-step work of the batch rollout (and to
 #: give each of two devices 1024), small enough that a chunk's metrics are a few MB.
 DEFAULT_CHUNK_STATES = 2048
+#: The float dtypes a study runs in (docs/studies.md gives float32's error against float64).
+DTYPES = ("float64", "float32")
+
+
+def check_dtype(dtype: str) -> str:
+    """``dtype`` if it is one of :data:`DTYPES`; otherwise one :class:`InputError`."""
+    if dtype not in DTYPES:
+        raise InputError(
+            f"dtype: expected one of {list(DTYPES)}, got {dtype!r}",
+            fix='use dtype="float64" (the default) or dtype="float32"',
+            cli_fix="use --dtype float64 (the default) or --dtype float32",
+            field="dtype",
+        )
+    return dtype
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,7 +83,7 @@ class StudySpec:
     r"""A failure study (units SI).
 
     Attributes:
-        robot: the robot (concrete leaves; a 4-cable robot: :func:`check_robot_supported`).
+        robot: the robot (concrete leaves; 4 to 8 cables: :func:`check_robot_supported`).
         states: the failure states: a table (:class:`FailureStates`) or made on demand
             (:class:`SampledStates`: the spec checks them without making them).
         settings: the strategy and simulation settings (the planning variant's static fields
@@ -69,6 +91,8 @@ class StudySpec:
         planning: the planning variants (the ``planning`` dimension).
         params: extra dimensions (robot or settings floats), outermost first.
         sp: the safe pose of each broken cable (0-based index -> ``(3,)``).
+        dtype: the float dtype of the rollouts and of the stored metrics (:data:`DTYPES`;
+            float32: robot, settings and states are cast to it, see docs/studies.md).
         name, description, text, source: labels and the study file's text and path.
     """
 
@@ -78,12 +102,14 @@ class StudySpec:
     planning: tuple[str, ...] = ("actuator", "no_actuator", "iterative")
     params: tuple[Axis, ...] = ()
     sp: dict = dataclasses.field(default_factory=dict)
+    dtype: str = "float64"
     name: str = "study"
     description: str = ""
     text: str = ""
     source: str = ""
 
     def __post_init__(self):
+        check_dtype(self.dtype)
         check_robot_supported(self.robot)
         m = self.robot.n_cables
         if not self.planning or len(set(self.planning)) != len(self.planning):
@@ -94,6 +120,13 @@ class StudySpec:
             if p not in PLANNING:
                 raise InputError(
                     f"planning: expected some of {list(PLANNING)}, got {p!r}", field="planning"
+                )
+            if m > 4 and PLANNING[p]["connect"] != "lp":  # before any work, not at compile
+                raise InputError(
+                    f"planning: the variant {p!r} uses the iterative connecting path, written "
+                    f"for 3 live cables; this robot has {m - 1} after the failure",
+                    fix="leave it out of planning.variants",
+                    field="planning",
                 )
         broken = np.asarray(self.states.cables)
         if np.any((broken < 0) | (broken >= m)):
@@ -187,4 +220,6 @@ class StudySpec:
         for p in self.params:
             h.update(p.name.encode())
             add(p.values)
+        if self.dtype != "float64":  # float64 stores of earlier versions stay resumable
+            h.update(f"dtype={self.dtype}".encode())
         return h.hexdigest()
