@@ -20,6 +20,21 @@ def cube_robot(**kw):
     return jc.paper_robot(anchors=corners, **defaults)
 
 
+def random_robot(make, rng):
+    """A robot of layout ``make`` with seeded random mass, tension bounds and motors."""
+    m = make().n_cables
+    return make(
+        mass=rng.uniform(1.0, 5.0),
+        tau_min=rng.uniform(0.0, 10.0),
+        tau_max=rng.uniform(30.0, 80.0),
+        rho=rng.uniform(0.02, 0.05, size=m),
+        jm=rng.uniform(1e-4, 1e-3, size=m),
+        b=rng.uniform(0.0, 5e-3),
+        c_min=rng.uniform(-3.0, -1.0, size=m),
+        c_max=rng.uniform(1.0, 3.0),
+    )
+
+
 # Boxes from which random positions are drawn per layout (a margin outside the frame so that
 # infeasible poses occur).
 LAYOUT_BOXES = {

@@ -91,14 +91,18 @@ def test_cli_dtype_flag_and_refusals(stores, tmp_path):
     for s in SET:
         cli += ["--set", s]
     path = tmp_path / "cli32.zarr"
-    res = subprocess.run(
-        [*cli, "--dtype", "float32", "--out", str(path)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
-        cwd=ROOT,
-    )
+
+    def run(dtype):
+        return subprocess.run(
+            [*cli, "--dtype", dtype, "--out", str(path)],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env=env,
+            cwd=ROOT,
+        )
+
+    res = run("float32")
     assert res.returncode == 0, res.stderr
     ds = open_study(path).load()
     assert ds.attrs["dtype"] == "float32"
@@ -107,14 +111,7 @@ def test_cli_dtype_flag_and_refusals(stores, tmp_path):
 
     # Resuming with another dtype: one line, before any work, the store untouched.
     before = sorted(p.name for p in path.rglob("*"))
-    res = subprocess.run(
-        [*cli, "--dtype", "float64", "--out", str(path)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
-        cwd=ROOT,
-    )
+    res = run("float64")
     assert res.returncode == 2, res.stderr
     lines = [line for line in res.stderr.splitlines() if "error:" in line]
     assert len(lines) == 1 and "float32" in lines[0] and "--dtype float32" in lines[0], res.stderr

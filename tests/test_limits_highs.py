@@ -7,7 +7,7 @@ velocity): 2,000 cases over 10 robots with randomised parameters, infeasible one
 
 import numpy as np
 import pytest
-from layouts import LAYOUT_BOXES, cube_robot, hexagon_robot
+from layouts import LAYOUT_BOXES, cube_robot, hexagon_robot, random_robot
 
 import jaxcable as jc
 from jaxcable.reference import limits_linprog
@@ -27,20 +27,6 @@ LAYOUTS = {
     "hex6-broken": (hexagon_robot, "hex6", 1),
     "cube8-broken": (cube_robot, "cube8", 3),
 }
-
-
-def random_robot(make, rng):
-    m = make().n_cables
-    return make(
-        mass=rng.uniform(1.0, 5.0),
-        tau_min=rng.uniform(0.0, 10.0),
-        tau_max=rng.uniform(30.0, 80.0),
-        rho=rng.uniform(0.02, 0.05, size=m),
-        jm=rng.uniform(1e-4, 1e-3, size=m),
-        b=rng.uniform(0.0, 5e-3),
-        c_min=rng.uniform(-3.0, -1.0, size=m),
-        c_max=rng.uniform(1.0, 3.0),
-    )
 
 
 def random_cases(box, n, rng, moving):

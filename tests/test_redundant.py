@@ -22,10 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from layouts import LAYOUT_BOXES, cube_robot, hexagon_robot
+from layouts import LAYOUT_BOXES, cube_robot, hexagon_robot, random_robot
 
 import jaxcable as jc
 from jaxcable.errors import InputError
+from jaxcable.model.robot import PER_CABLE_FIELDS
 from jaxcable.recovery.connecting import TIE, connect_lp
 from jaxcable.recovery.redundant import Distribution, connect_lp_general, distribute_exact
 from jaxcable.recovery.rollout import _distribute
@@ -54,20 +55,6 @@ CONNECT_CASES = [(*c, True) for c in CASES] + [("cube8", 1, False), ("cube8", 2,
 CONNECT_IDS = [
     f"{n}-{k}broken-{'actuator' if act else 'no-actuator'}" for n, k, act in CONNECT_CASES
 ]
-
-
-def random_robot(make, rng):
-    m = make().n_cables
-    return make(
-        mass=rng.uniform(1.0, 5.0),
-        tau_min=rng.uniform(0.0, 10.0),
-        tau_max=rng.uniform(30.0, 80.0),
-        rho=rng.uniform(0.02, 0.05, size=m),
-        jm=rng.uniform(1e-4, 1e-3, size=m),
-        b=rng.uniform(0.0, 5e-3),
-        c_min=rng.uniform(-3.0, -1.0, size=m),
-        c_max=rng.uniform(1.0, 3.0),
-    )
 
 
 def random_masks(m, k, n, rng):
@@ -102,23 +89,8 @@ _conn_one = jax.jit(connect_lp_general, static_argnames="actuator")
 
 
 def _np_robot(robot):
-    return {
-        f: np.asarray(getattr(robot, f), float)
-        for f in (
-            "anchors",
-            "mass",
-            "gravity",
-            "tau_min",
-            "tau_max",
-            "rho",
-            "jm",
-            "b",
-            "c_min",
-            "c_max",
-            "omega_0",
-            "p_max",
-        )
-    }
+    fields = ("anchors", "mass", "gravity", *PER_CABLE_FIELDS)
+    return {f: np.asarray(getattr(robot, f), float) for f in fields}
 
 
 def _units(rb, r):

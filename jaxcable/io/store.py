@@ -432,15 +432,15 @@ def _open_existing(path: Path, layout: ResultLayout, what: str):
             cli_fix="choose another --out or pass --overwrite to replace it",
         ) from None
     want = layout.attrs.get("dtype")
-    # Stores written before the dtype was recorded are float64.
-    if want is not None and attrs.get("dtype", "float64") != want:
+    have = attrs.get("dtype", "float64")  # stores written before the dtype was recorded
+    if want is not None and have != want:
         raise StoreError(
-            f"{path}: holds a {attrs.get('dtype', 'float64')} {what}, not a {want} one: a "
-            "resumed run keeps the dtype it started with",
-            fix=f"choose another path, resume with dtype={attrs.get('dtype', 'float64')!r}, or "
-            "pass overwrite=True to replace it",
-            cli_fix=f"choose another --out, resume with --dtype {attrs.get('dtype', 'float64')}, "
-            "or pass --overwrite to replace it",
+            f"{path}: holds a {have} {what}, not a {want} one: a resumed run keeps the dtype "
+            "it started with",
+            fix=f"choose another path, resume with dtype={have!r}, or pass overwrite=True to "
+            "replace it",
+            cli_fix=f"choose another --out, resume with --dtype {have}, or pass --overwrite to "
+            "replace it",
         )
     if attrs.get("fingerprint") != layout.fingerprint:
         name = attrs.get(f"{what}_name") or attrs.get("title", "?")

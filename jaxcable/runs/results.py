@@ -18,7 +18,7 @@ from jaxcable.maps.dataset import sweep_layout
 from jaxcable.maps.engine import DEFAULT_CHUNK_ITEMS, iter_chunks
 from jaxcable.maps.spec import SweepSpec
 from jaxcable.runs.engine import DaskTarget, run_chunks
-from jaxcable.studies.engine import cast_floats, iter_study_chunks, study_layout, study_precision
+from jaxcable.studies.engine import in_study_dtype, iter_study_chunks, study_layout, study_precision
 from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, StudySpec
 from jaxcable.studies.states import state_columns
 
@@ -164,11 +164,10 @@ def keep_trajectories(
     per_variant = []
     for planning in spec.planning:
         with study_precision(spec.dtype):  # in the study's dtype, as its metrics
-            dtype = jnp.result_type(float)
-            cases = chosen.cases(dtype)
-            robot, settings = spec.robot_at(first), spec.settings_at(planning, first)
-            if spec.dtype != "float64":
-                robot, settings = cast_floats(robot, dtype), cast_floats(settings, dtype)
+            cases = chosen.cases(jnp.result_type(float))  # float32 under study_precision
+            robot, settings = in_study_dtype(
+                spec, spec.robot_at(first), spec.settings_at(planning, first)
+            )
             traj, _ = rollout(robot, cases, settings, record=True)
         per_variant.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:, ::decimate], traj))
     t = per_variant[0].t[0]

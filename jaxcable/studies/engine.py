@@ -41,6 +41,7 @@ __all__ = [
     "iter_study_chunks",
     "compute",
     "cast_floats",
+    "in_study_dtype",
     "study_precision",
 ]
 
@@ -74,6 +75,15 @@ def cast_floats(tree, dtype):
         return x
 
     return jax.tree_util.tree_map(cast, tree)
+
+
+def in_study_dtype(spec: StudySpec, robot, settings):
+    """``(robot, settings)`` in the study's dtype: cast for float32 (:func:`cast_floats`; call
+    it under :func:`study_precision`), unchanged for float64 (Python floats stay weak)."""
+    if spec.dtype == "float64":
+        return robot, settings
+    dtype = jnp.dtype(spec.dtype)
+    return cast_floats(robot, dtype), cast_floats(settings, dtype)
 
 
 def study_precision(dtype: str):
@@ -172,8 +182,7 @@ def iter_study_chunks(
             settings = planning_settings(
                 spec.settings_at(planning, values), planning, among=spec.planning
             )
-            if spec.dtype != "float64":  # float64: the leaves as before (Python floats weak)
-                robot, settings = cast_floats(robot, dtype), cast_floats(settings, dtype)
+            robot, settings = in_study_dtype(spec, robot, settings)
             summary = simulate_batch(robot, cases, settings, devices=devices)
         return k, region, states, run, summary
 
