@@ -720,7 +720,7 @@ def _tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         if args.progress is not False:
             print(msg, file=sys.stderr, flush=True)
 
-    result = run_tune(spec, args.out, overwrite=args.overwrite, progress=say, intervals=stats)
+    result = run_tune(spec, args.out, overwrite=args.overwrite, progress=say)
     paired = result["held_out"]["paired"]
     n = paired["states"]
 
@@ -752,6 +752,21 @@ def _tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         f"  final - initial: {format_diff(diff)}; {gained} states not -> clean, {lost} "
         f"clean -> not; {args.out}/result.json",
     ]
+    for cable, pc in (result["held_out"].get("per_cable") or {}).items():
+        k = pc["states"]
+        d = stats.PairedDifference(
+            pc["difference"],
+            *pc["difference_ci95"],
+            k,
+            pc["not_to_clean"]["count"],
+            pc["clean_to_not"]["count"],
+            pc["both_clean"],
+            pc["neither_clean"],
+        )
+        lines.append(
+            f"  cable {cable}: {format_share(pc['initial']['clean'], k)} -> "
+            f"{format_share(pc['final']['clean'], k)}, {format_diff(d)}"
+        )
     print("\n".join(lines), file=sys.stderr)
     return 0
 

@@ -28,7 +28,13 @@ ROOT = Path(__file__).resolve().parent.parent
 TUNE = ROOT / "sweeps" / "tune_safe_pose.toml"
 SENS = ROOT / "sweeps" / "sensitivity.toml"
 #: A small, short version of the shipped tuning (the same compiled rollout everywhere here).
-SMALL = ["states.count=6", "held_out.count=6", "simulation.duration=1.0"]
+SMALL = [
+    "states.count=6",
+    "held_out.count=6",
+    "simulation.duration=1.0",
+    "screen.count=0",
+    'objective.kind="cost"',  # the smooth cost: 6 clean states give the surrogate no slope
+]
 
 
 def _fd(f, x, h):
@@ -283,3 +289,35 @@ def test_derivative_maps_match_finite_differences_and_are_nan_where_infeasible(t
     assert (
         main(["plot", str(path), "--var", "d_a_max_d_rho", "--out", str(tmp_path / "d.png")]) == 0
     )
+
+
+def test_separable_gradient_of_two_cables_matches_finite_differences():
+    """The safe poses of two cables (6 variables): the three-tangent gradient of a separable
+    design (value_and_grad's default for SP-only designs: per-state Jacobians summed per
+    cable, weighted through the mean and the CVaR) against central differences of the same
+    compiled objective; the clean-share surrogate's kind parsed, a bad kind refused."""
+    spec2 = load_tune(
+        TUNE,
+        [
+            *SMALL,
+            "states.count=6",
+            "states.broken=[2, 3]",
+            "safe_pose.position={2=[0.55, 1.0, 0.3], 3=[0.55, 0.6, 0.3]}",
+            "design.sp.2.x={min=0.3,max=1.9}",
+            "design.sp.2.y={min=0.3,max=1.2}",
+            "design.sp.2.z={min=0.2,max=0.6}",
+        ],
+    )
+    assert len(spec2.space.variables) == 6 and spec2.kind == "cost"
+    vg = value_and_grad(spec2)
+    x = np.asarray(spec2.space.initial)
+    g = np.asarray(vg(jnp.asarray(x))[1])
+    fd = _fd(lambda y: vg(jnp.asarray(y))[0], x, 1e-6)
+    assert np.all(np.abs(fd) > 1e-4), fd  # every variable reaches the objective
+    np.testing.assert_allclose(g, fd, rtol=1e-4)
+    with pytest.raises(InputError, match="separable"):
+        value_and_grad(load_tune(TUNE, [*SMALL, "design.robot.rho={min=0.02,max=0.08}"]), True)
+    clean = load_tune(TUNE, [*SMALL, 'objective.kind="clean"', "objective.temperature=0.05"])
+    assert (clean.kind, clean.temperature) == ("clean", 0.05)
+    with pytest.raises(ConfigError, match=r"objective.kind.*'cost', 'clean'"):
+        load_tune(TUNE, ['objective.kind="verdict"'])

@@ -29,10 +29,17 @@ from jaxcable.design.tune import (
 )
 from jaxcable.errors import ConfigError, InputError
 from jaxcable.io.design_file import load_tune
+from jaxcable.stats import paired_difference
 
 ROOT = Path(__file__).resolve().parent.parent
 TUNE = ROOT / "sweeps" / "tune_safe_pose.toml"
-SMALL = ["states.count=6", "held_out.count=6", "simulation.duration=1.0"]
+SMALL = [
+    "states.count=6",
+    "held_out.count=6",
+    "simulation.duration=1.0",
+    "screen.count=0",
+    'objective.kind="cost"',  # the smooth cost: 6 clean states give the surrogate no slope
+]
 # 4 candidates and the initial design, the best 2 refined by 2 iterations; batches of 6
 # states (the held-out rollout's compiled shape).
 SCREEN = [*SMALL, "optimizer.maxiter=2", "screen.refine=2", "run.chunk_states=6"]
@@ -88,15 +95,23 @@ def test_screen_table_and_the_choice_follow_the_training_verdict(run, spec):
         assert [r["iteration"] for r in mine] == list(range(len(mine)))
         assert mine[-1]["finished"] and mine[-1]["optimizer"] == opt
         assert s["objective_final"] == min(r["objective"] for r in mine)
-    # The final design: the best training verdict (not the objective) among the refined
-    # designs, then their screened starts (a refined design wins a tie).
-    pool = [(s, "refined", s["training_final"]) for s in starts]
-    pool += [(s, "screened", s["training_initial"]) for s in starts]
-    assert all(m is not None for _, _, m in pool)  # all admissible here
-    i = max(range(len(pool)), key=lambda i: (_key(pool[i][2]), -i))
-    best, design, verdict = pool[i]
+    # The final design, by hand: a refined design replaces its start only where it recovers
+    # more training states cleanly by a paired 95 % interval excluding 0; then the best start
+    # by the training verdict (not the objective).
+    options = []
+    for s in starts:
+        v_start, v_ref = verdicts(spec, np.asarray([s["x_initial"], s["x_final"]]), chunk_states=6)
+        np.testing.assert_equal(verdict_metrics(v_ref), s["training_final"])
+        sim = v_start.simulated & v_ref.simulated
+        better = paired_difference(v_ref.clean, v_start.clean, mask=sim).lo > 0
+        assert s["replaces_start"] == better
+        options.append(
+            (s, "refined" if better else "screened", verdict_metrics(v_ref if better else v_start))
+        )
+    i = max(range(len(options)), key=lambda i: (_key(options[i][2]), -i))
+    best, design, verdict = options[i]
     chosen = result["chosen"]
-    assert chosen["by"] == "training verdict"
+    assert chosen["by"] == "training verdict" and "paired 95 %" in chosen["rule"]
     assert (chosen["start"], chosen["design"]) == (best["start"], design)
     assert result["x_final"] == best["x_final" if design == "refined" else "x_initial"]
     assert result["optimizer"] == best["optimizer"]
@@ -212,6 +227,19 @@ def test_optimizer_reports_scipy_status():
         "iterations": 0,
         "evaluations": 0,
     }
+    # A gradient of the wrong sign: the line search keeps shrinking its step. The cap on
+    # evaluations holds inside it (SciPy's maxfun is checked between iterations only).
+    calls = []
+
+    def wrong(x):
+        calls.append(1)
+        value, grad = vg(x)
+        return value, -grad
+
+    capped = minimize_bounded(wrong, [0.5, 0.5], [0.0, 0.0], [1.0, 1.0], maxiter=30, maxfun=3)
+    assert len(calls) == 3 and capped.evaluations == 3 and capped.status == 1
+    assert not capped.success and "maxfun = 3" in capped.message
+    np.testing.assert_array_equal(capped.last.x, [0.5, 0.5])  # no step was accepted
 
 
 def test_verdict_times_are_nan_where_the_sp_was_not_reached(spec):
@@ -232,3 +260,82 @@ def test_screen_of_robot_floats_rolls_out_one_design_at_a_time():
     # Candidate 0 (the initial design) as the held-out check rolls it out.
     alone = verdict_metrics(evaluate_states(act, xs[0], act.training))
     np.testing.assert_equal(rec["metrics"][0], alone)  # NaN p95 where no state reached
+
+
+#: Two broken cables' safe poses (6 variables), 3 training and 3 held-out states per cable
+#: (6 in all, the shapes of the tests above: the compiled programs are shared).
+TWO = [
+    *SCREEN,
+    "states.count=6",
+    "held_out.count=6",
+    "states.broken=[2, 3]",
+    "safe_pose.position={2=[0.55, 1.0, 0.3], 3=[0.55, 0.6, 0.3]}",
+    "design.sp.2.x={min=0.3,max=1.9}",
+    "design.sp.2.y={min=0.3,max=1.2}",
+    "design.sp.2.z={min=0.2,max=0.6}",
+    "optimizer.maxiter=1",
+    "screen.refine=1",
+]
+
+
+def test_the_screen_and_the_choice_go_per_cable_and_composites_are_exact(tmp_path):
+    """Per cable: each cable's SP ranked on its own states, the composite start built from
+    the per-cable best with a verdict assembled from theirs (equal to rolling it out), the
+    final choice per cable, the held-out verdict paired per cable."""
+    out = tmp_path / "two"
+    args = ["tune", str(TUNE), "--out", str(out), "--no-progress", "--screen", "5"]
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main([*args, *(f"--set={s}" for s in TWO)]) == 0
+    result = json.loads((out / "result.json").read_text())
+    screen = json.loads((out / "screen.json").read_text())
+    spec2 = load_tune(TUNE, [*TWO, "screen.count=5"])
+    assert set(screen["per_cable"]) == {"2", "3"}
+    table = result["screen"]["candidates"]
+    assert len(table) == 6 + 1  # the initial design, 5 candidates, 1 composite
+    comp = table[-1]
+    picks = {c: screen["per_cable"][c]["order"][0] for c in ("2", "3")}
+    assert comp["composite"] == picks and result["screen"]["starts"] == [6]
+    for c, k in picks.items():  # each cable's best by hand, on that cable's states only
+        rows = screen["per_cable"][c]["metrics"]
+        best = max((i for i, m in enumerate(rows) if m), key=lambda i: (*rank_key(rows[i]), -i))
+        assert k == best and rows[k]["states"] == 3
+    x = np.asarray(comp["x"])
+    for c in ("2", "3"):  # each cable's coordinates from its own pick
+        var = [spec2.space.names.index(f"sp.{c}.{a}") for a in "xyz"]
+        np.testing.assert_array_equal(x[var], np.asarray(table[picks[c]]["x"])[var])
+    # Exact: the assembled verdict is the composite's own, rolled out.
+    (v,) = verdicts(spec2, x[None], chunk_states=6)
+    np.testing.assert_equal(verdict_metrics(v), comp["training"])
+    # The final choice per cable, from the refined design and the screened start.
+    assert result["chosen"]["by"].startswith("training verdict")
+    held = result["held_out"]["per_cable"]
+    assert set(held) == {"2", "3"}
+    assert held["2"]["states"] + held["3"]["states"] == result["held_out"]["paired"]["states"]
+    assert "  cable 3: " in err.getvalue()
+
+
+def test_successive_halving_judges_the_finalists_on_every_training_state(tmp_path):
+    """``[screen] states``: every candidate on a prefix of the training states (2 per cable
+    here), the best ``finalists`` of each cable on all of them (3 per cable); the start is
+    composed from the finalists' verdicts on all states (equal to rolling it out)."""
+    out = tmp_path / "halving"
+    args = ["tune", str(TUNE), "--out", str(out), "--no-progress", "--screen", "5"]
+    halving = [*TWO, "screen.states=4", "screen.finalists=2"]
+    with contextlib.redirect_stderr(io.StringIO()):
+        assert main([*args, *(f"--set={s}" for s in halving)]) == 0
+    screen = json.loads((out / "screen.json").read_text())
+    spec2 = load_tune(TUNE, [*halving, "screen.count=5"])
+    assert screen["screen_states"] == 4 and screen["initial_training"]["states"] == 6
+    assert all(m is None or m["states"] == 4 for m in screen["metrics"][:6])
+    for c in ("2", "3"):
+        fin = screen["finalists"][c]
+        assert len(fin) == 2 and all(f["training"]["states"] == 3 for f in fin)
+        assert rank_key(fin[0]["training"]) >= rank_key(fin[1]["training"])
+        # the finalists are the cable's best 2 on the prefix
+        assert {f["candidate"] for f in fin} == set(screen["per_cable"][c]["order"][:2])
+        assert screen["composite"][-1][c] == fin[0]["candidate"]
+    x = np.asarray(screen["x"][-1])
+    (v,) = verdicts(spec2, x[None], chunk_states=6)
+    np.testing.assert_equal(verdict_metrics(v), screen["metrics"][-1])
+    assert screen["metrics"][-1]["states"] == 6

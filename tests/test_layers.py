@@ -18,6 +18,7 @@ LAYERS = {
     "jaxcable.parallel": 0.5,
     "jaxcable.chunks": 0.5,
     "jaxcable.batching": 0.5,
+    "jaxcable.stats": 0.5,  # intervals of shares (pure NumPy; report.stats re-exports it)
     "jaxcable.model": 1,
     "jaxcable.limits": 2,
     "jaxcable.maps": 3,

@@ -13,6 +13,7 @@ import pytest
 
 import jaxcable as jc
 import jaxcable.recovery
+from jaxcable.design.objectives import soft_clean
 from jaxcable.io.study_file import load_study
 from jaxcable.recovery import metrics as mt
 from jaxcable.recovery import rollout as ro
@@ -303,3 +304,40 @@ def test_safe_sqrt_is_exact_with_a_zero_derivative_at_zero():
     # Reverse and forward mode under vmap: no NaN at zero.
     g = jax.vmap(jax.grad(lambda x: safe_sqrt(x * x)))(jnp.asarray([0.0, -3.0, 2.0]))
     np.testing.assert_array_equal(np.asarray(g), [0.0, -1.0, 1.0])
+
+
+def test_limit_excess_is_positive_exactly_where_a_limit_is_violated(small):
+    """``limit_excess`` (one signed number per phase) against the flags it summarises, and
+    the design surrogate built on it (design.objectives.soft_clean): the clean flag as the
+    temperature goes to 0, a value strictly between 0 and 1 for a violated state at 0.01."""
+    for planning in ("no_actuator", "actuator"):
+        s, _, _ = _run(small, planning, list(range(8)))
+        e = np.asarray(s.limit_excess)
+        by_flags = (
+            (np.asarray(s.torque_saturated_steps) > 0)
+            | (np.asarray(s.speed_saturated_steps) > 0)
+            | (np.asarray(s.tension_shortfall_steps) > 0)
+            | (np.asarray(s.plant_tension_violations) > 0)
+        )
+        np.testing.assert_array_equal(e > 0, by_flags)
+        for ph in ("connect", "line"):
+            np.testing.assert_array_equal(
+                np.asarray(getattr(s, f"limit_excess_{ph}")) > 0,
+                (np.asarray(getattr(s, f"torque_saturated_steps_{ph}")) > 0)
+                | (np.asarray(getattr(s, f"speed_saturated_steps_{ph}")) > 0)
+                | (np.asarray(getattr(s, f"tension_shortfall_steps_{ph}")) > 0)
+                | (np.asarray(getattr(s, f"plant_tension_violations_{ph}")) > 0),
+            )
+        violated = (
+            (e > 0)
+            | (np.asarray(s.connect_failed_steps) > 0)
+            | (np.asarray(s.line_infeasible_steps) > 0)
+        )
+        np.testing.assert_array_equal(violated, np.asarray(s.limits_violated))
+        np.testing.assert_array_equal(
+            np.asarray(soft_clean(s, 1e-12)), np.asarray(s.clean).astype(float)
+        )
+        if planning == "no_actuator":
+            assert by_flags.sum() >= 2 and (~by_flags).sum() >= 1, e
+            p = np.asarray(soft_clean(s, 0.01))
+            assert np.all((p[by_flags] >= 0) & (p[by_flags] < 0.5)) and np.any(p > 0.5), p

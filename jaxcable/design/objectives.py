@@ -24,6 +24,24 @@ not change, and their derivatives are those of the piecewise-smooth path. No tem
 used: where an event changes, the cost jumps by a step's worth; tuning results are verified by
 full, unsmoothed rollouts (held-out studies), never by this cost.
 
+**The clean-share surrogate** (:func:`soft_clean`): the verdict itself, smoothed where it
+can be. A recovery is clean when it reached the SP, without a connecting-path timeout, a failed
+connecting-path step or a step with no admissible acceleration, and without a limit violated
+by the torque, shortfall or plant-tension criteria; the rollout records the last as one signed
+number, ``limit_excess`` (the largest excess over its tolerance of any of those limits, as a
+share of the limit's range, over the strategy: positive exactly where one is violated,
+:mod:`jaxcable.recovery.metrics`). The surrogate keeps the discrete conditions as they are
+(a gate, no derivative) and replaces the step ``limit_excess <= 0`` by a logistic:
+
+.. math::
+    p_s = g_s\,\sigma(-e_s / T),\qquad \mathrm{share} = \mathrm{mean}_s\, p_s
+
+with ``T`` the temperature (a share of the limits' ranges; default 0.01, the tolerance
+itself). As ``T -> 0``, ``p_s`` is the clean flag (tested). ``e_s`` is a maximum over the
+steps, continuous in the design where the rollout's events do not change. Over 43 safe
+poses of cable 3 (512 states each) its rank correlation with the held-out clean share is
+0.99, against 0.95 for the smooth recovery cost (docs/design.md).
+
 **The braking margin** (:func:`braking_margin`): the exact ``a_min`` along the straight lines
 from failure states to their safe pose, at the state's speed along the line, aggregated by a
 soft maximum (``T log mean exp(a_min / T)``, between the mean and the maximum, within
@@ -60,6 +78,8 @@ __all__ = [
     "state_costs",
     "cvar",
     "aggregate",
+    "soft_clean",
+    "soft_clean_share",
     "recovery_objective",
     "braking_margin",
     "sp_tension_margin",
@@ -137,6 +157,27 @@ def aggregate(costs: jax.Array, weights: CostWeights = DEFAULT_WEIGHTS) -> jax.A
     if weights.tail_weight:
         out = out + weights.tail_weight * cvar(costs, weights.tail_level)
     return out
+
+
+def soft_clean(summary: Summary, temperature: float = 0.01) -> jax.Array:
+    r"""Each state's smooth clean indicator ``(B,)`` in [0, 1] from its rollout's summary:
+    ``sigmoid(-limit_excess / temperature)`` where the discrete conditions of a clean recovery
+    hold (reached the SP, no connecting-path timeout, no failed connecting-path step, no step
+    without an admissible acceleration), else 0. NaN where ``limit_excess`` is NaN."""
+    gate = (
+        summary.reached_sp
+        & ~summary.connect_timeout
+        & (summary.connect_failed_steps == 0)
+        & (summary.line_infeasible_steps == 0)
+    )
+    e = summary.limit_excess
+    t = jnp.asarray(temperature, e.dtype)
+    return jnp.where(gate | jnp.isnan(e), jax.nn.sigmoid(-e / t), 0.0)
+
+
+def soft_clean_share(summary: Summary, temperature: float = 0.01) -> jax.Array:
+    """The mean of :func:`soft_clean` over the batch: the smooth clean share."""
+    return jnp.mean(soft_clean(summary, temperature))
 
 
 def recovery_objective(

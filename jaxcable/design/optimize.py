@@ -90,6 +90,7 @@ def minimize_bounded(
     upper,
     *,
     maxiter: int = 30,
+    maxfun: int | None = None,
     tol: float = 1e-6,
     start: int = 0,
     on_iterate: Callable[[Iterate], None] | None = None,
@@ -101,6 +102,11 @@ def minimize_bounded(
     to ``[0, 1]`` (variables of different units). ``on_iterate`` gets the start (as iteration
     ``start``) and every iterate after it; at most ``maxiter - start`` iterations (a resumed
     run does the rest), fewer when the projected gradient's norm is below ``tol``.
+    ``maxfun``: at most this many evaluations of ``value_and_grad`` in this call, the line
+    searches' included (None: no cap but SciPy's own). Each costs a gradient through the
+    rollout and a line search along a poor gradient can take 20; SciPy checks its own
+    ``maxfun`` only between iterations, so the cap is kept here: the evaluation past it
+    stops the search (status 1, the last accepted iterate returned).
     """
     from jaxopt import ScipyBoundedMinimize
 
@@ -113,6 +119,8 @@ def minimize_bounded(
         y = np.asarray(y, float)
         key = y.tobytes()
         if key not in seen:
+            if maxfun is not None and count[0] >= maxfun:
+                raise _Budget
             value, grad = value_and_grad(jnp.asarray(lower + scale * y))
             seen[key] = (float(value), np.asarray(grad, float) * scale)
             count[0] += 1
@@ -161,7 +169,18 @@ def minimize_bounded(
         callback=callback,
         jit=False,
     )
-    info = solver.run(y0, bounds=(np.zeros_like(y0), np.ones_like(y0))).state
+    try:
+        info = solver.run(y0, bounds=(np.zeros_like(y0), np.ones_like(y0))).state
+    except _Budget:
+        return Outcome(
+            last[0],
+            False,
+            1,
+            f"stopped: the evaluation limit maxfun = {maxfun} was reached; projected "
+            f"gradient norm {last[0].grad_norm:.3g}",
+            last[0].iteration - start,
+            count[0],
+        )
     status = int(info.status)
     message = _STATUS.get(status, f"SciPy L-BFGS-B status {status}")
     return Outcome(
@@ -172,6 +191,10 @@ def minimize_bounded(
         int(info.iter_num),
         int(info.num_fun_eval),
     )
+
+
+class _Budget(Exception):
+    """The evaluation cap (``maxfun``) of :func:`minimize_bounded` was reached."""
 
 
 def _pg_norm(y, grad) -> float:

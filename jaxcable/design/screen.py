@@ -17,20 +17,55 @@ A coarse global look at the quantity that matters (the clean share) picks better
   the smaller recovery time p95 (no state reached: the worst), then by the earlier candidate
   (the initial design first). A candidate that cannot be rolled out (an SP outside the
   residual static workspace or the frame) ranks below every admissible one.
+* **Per cable** (:func:`cable_variables`, :func:`compose`): a design of the safe poses of
+  several broken cables is separable, the states of cable ``b`` depending on ``b``'s SP
+  alone. The screen then judges each candidate per cable (on the states of that cable; a
+  cable whose SP is not admissible keeps the initial SP for the roll-out and ranks last for
+  that cable) and composes designs from the per-cable best: the ``r``-th start takes each
+  cable's ``r``-th best SP. A composite's training verdict is assembled from its cables'
+  verdicts exactly (no new roll-out). The composites are appended to the table as rows
+  ``k + r`` with ``composite = {cable: candidate}``; ``k`` candidates of one roll-out each
+  screen every cable.
+* **Successive halving** (``[screen] states``, per cable): every candidate is judged on the
+  first ``states`` training states only (the quasi-random sequence's prefix; the states cycle
+  through the broken cables, so each cable gets its share), the best ``finalists`` of each
+  cable again on all of them (as composites: finalist ``r`` takes each cable's ``r``-th best),
+  and the starts are composed from those full verdicts. The screen's cost is that of the
+  prefix; the choice among the best is made on all the states, against the winner's curse of
+  a best-of-64 on a few hundred states.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 
 import numpy as np
 
-from jaxcable.design.tune import TuneSpec, admissible, verdict_metrics, verdicts
+from jaxcable.design.tune import TuneSpec, Verdict, admissible, verdict_metrics, verdicts
 from jaxcable.design.variables import DesignSpace
 from jaxcable.studies.states import quasi_random
 
-__all__ = ["candidates", "rank_key", "ranking", "run_screen"]
+__all__ = [
+    "candidates",
+    "rank_key",
+    "ranking",
+    "cable_variables",
+    "per_cable_metrics",
+    "compose",
+    "run_screen",
+]
+
+
+def _groups(space: DesignSpace) -> dict[int, np.ndarray]:
+    """``{cable: variable indices}`` of a design of several cables' safe poses, else ``{}``."""
+    if not all(v.name.startswith("sp.") for v in space.variables):
+        return {}
+    out: dict[int, list[int]] = {}
+    for i, name in enumerate(space.names):
+        out.setdefault(int(name.split(".")[1]) - 1, []).append(i)
+    return {b: np.asarray(v) for b, v in sorted(out.items())} if len(out) > 1 else {}
 
 
 def candidates(space: DesignSpace, count: int, seed: int = 0) -> np.ndarray:
@@ -55,6 +90,153 @@ def ranking(table: list[dict | None]) -> list[int]:
     return sorted(range(len(table)), key=lambda i: (*(-k for k in rank_key(table[i])), i))
 
 
+def cable_variables(spec: TuneSpec) -> dict[int, np.ndarray]:
+    r"""``{cable (0-based): indices of its variables}`` for a design of safe poses only with
+    more than one cable; ``{}`` otherwise (not separable per cable, or one cable)."""
+    return _groups(spec.space)
+
+
+def per_cable_metrics(spec: TuneSpec, v: Verdict, study=None) -> dict[int, dict]:
+    """:func:`verdict_metrics` of ``v`` on the states of each broken cable of the design."""
+    study = spec.training if study is None else study
+    broken = np.asarray(study.states.broken)
+    sim = np.asarray(v.simulated, bool)
+    return {
+        b: verdict_metrics(v._replace(simulated=sim & (broken == b))) for b in cable_variables(spec)
+    }
+
+
+def compose(spec: TuneSpec, xs, vs: list[Verdict], picks: dict[int, int], study=None):
+    r"""The design taking cable ``b``'s SP coordinates from design ``picks[b]`` of ``xs``,
+    and its verdict assembled from theirs (exact: state ``s`` depends on its own cable's SP
+    only). Cables not in ``picks`` keep the initial design's coordinates and verdict rows
+    must then come from a design that has them: every cable must be in ``picks``."""
+    study = spec.training if study is None else study
+    broken = np.asarray(study.states.broken)
+    x = np.array(spec.space.initial, float)
+    arrays = [np.array(a) for a in vs[next(iter(picks.values()))]]
+    for b, idx in cable_variables(spec).items():
+        k = picks[b]
+        x[idx] = np.asarray(xs[k], float)[idx]
+        rows = broken == b
+        for a, src in zip(arrays, vs[k], strict=True):
+            a[rows] = np.asarray(src)[rows]
+    return x, Verdict(*arrays)
+
+
+def _screen_per_cable(spec: TuneSpec, xs: np.ndarray, progress) -> dict:
+    """The per-cable screen (module docstring); the same record as :func:`run_screen`."""
+    cables = cable_variables(spec)
+    x0 = spec.space.initial
+    reasons_b = {}
+    repaired = np.repeat(x0[None, :], len(xs), axis=0)
+    for b, idx in cables.items():
+        reasons_b[b] = []
+        for i, x in enumerate(xs):
+            y = np.array(x0, float)
+            y[idx] = x[idx]
+            reason = admissible(spec, y)
+            reasons_b[b].append(reason)
+            if reason is None:
+                repaired[i, idx] = x[idx]
+    run = [i for i in range(len(xs)) if any(reasons_b[b][i] is None for b in cables)]
+    full = spec.training
+    two = 0 < spec.screen_states < full.states.n  # successive halving: a prefix first
+    stage1 = (
+        dataclasses.replace(full, states=full.states.take(np.arange(spec.screen_states)))
+        if two
+        else full
+    )
+    n = int(np.asarray(stage1.states.in_workspace).sum())
+    if progress:
+        progress(
+            f"{spec.name}: screen per cable, {len(xs)} candidate designs x {n} training states "
+            f"by full rollouts (cables {[b + 1 for b in cables]} judged apart)"
+            + (f", then the best {spec.finalists} on all {full.states.n}" if two else "")
+        )
+    chunk = min(spec.chunk_states, max(1, len(run)) * full.states.n)
+    vs: list[Verdict | None] = [None] * len(xs)
+    rolled = verdicts(spec, repaired[run], study=stage1, chunk_states=chunk)
+    for i, v in zip(run, rolled, strict=True):
+        vs[i] = v
+    per_cable: dict[int, list] = {}
+    orders = {}
+    for b in cables:
+        per_cable[b] = [
+            per_cable_metrics(spec, vs[i], stage1)[b]
+            if reasons_b[b][i] is None and vs[i] is not None
+            else None
+            for i in range(len(xs))
+        ]
+        orders[b] = ranking(per_cable[b])
+    reasons = [
+        next((f"cable {b + 1}: {reasons_b[b][i]}" for b in cables if reasons_b[b][i]), None)
+        for i in range(len(xs))
+    ]
+    metrics = [verdict_metrics(vs[i]) if reasons[i] is None else None for i in range(len(xs))]
+    table_x = [np.asarray(x, float) for x in xs]
+    composite: list[dict | None] = [None] * len(xs)
+    starts = []
+    ok_b = {b: [i for i in orders[b] if per_cable[b][i] is not None] for b in cables}
+    extra = {}
+    if all(ok_b.values()):
+        filled = [vv if vv is not None else vs[run[0]] for vv in vs]
+        if two:  # the best `finalists` of each cable, as composites, on all training states
+            k = spec.finalists
+            fin = [{b: ok_b[b][min(r, len(ok_b[b]) - 1)] for b in cables} for r in range(k)]
+            fin_x = [compose(spec, repaired, filled, pk, stage1)[0] for pk in fin]
+            fin_v = verdicts(spec, np.stack([x0, *fin_x]), chunk_states=chunk)
+            init_v, fin_v = fin_v[0], fin_v[1:]
+            per2 = [per_cable_metrics(spec, v) for v in fin_v]
+            order2 = {b: ranking([m[b] for m in per2]) for b in cables}
+            extra = {
+                "initial_training": verdict_metrics(init_v),
+                "initial_per_cable": {
+                    str(b + 1): m for b, m in per_cable_metrics(spec, init_v).items()
+                },
+                "finalists": {
+                    str(b + 1): [
+                        {"candidate": int(fin[r][b]), "training": per2[r][b]} for r in order2[b]
+                    ]
+                    for b in cables
+                },
+            }
+            for r in range(spec.refine):
+                rows = {b: order2[b][min(r, k - 1)] for b in cables}
+                x, v = compose(spec, fin_x, fin_v, rows)
+                table_x.append(x)
+                metrics.append(verdict_metrics(v))
+                reasons.append(None)
+                composite.append({str(b + 1): int(fin[rows[b]][b]) for b in cables})
+                starts.append(len(table_x) - 1)
+        else:
+            for r in range(spec.refine):
+                picks = {b: ok_b[b][min(r, len(ok_b[b]) - 1)] for b in cables}
+                x, v = compose(spec, repaired, filled, picks)
+                table_x.append(x)
+                metrics.append(verdict_metrics(v))
+                reasons.append(None)
+                composite.append({str(b + 1): int(k) for b, k in picks.items()})
+                starts.append(len(table_x) - 1)
+    order = ranking(metrics)
+    starts = starts or [i for i in order if metrics[i] is not None][: spec.refine] or [0]
+    return {
+        "x": np.stack(table_x),
+        "reasons": reasons,
+        "metrics": metrics,
+        "order": order,
+        "starts": starts,
+        "chunk_states": chunk,
+        "composite": composite,
+        "per_cable": {
+            str(b + 1): {"metrics": per_cable[b], "order": orders[b], "reasons": reasons_b[b]}
+            for b in cables
+        },
+        "screen_states": stage1.states.n,
+        **extra,
+    }
+
+
 def run_screen(spec: TuneSpec, progress: Callable[[str], None] | None = None) -> dict:
     r"""Screen ``spec.screen`` candidates (and the initial design) by their training verdict.
 
@@ -66,6 +248,9 @@ def run_screen(spec: TuneSpec, progress: Callable[[str], None] | None = None) ->
     """
     t0 = time.perf_counter()
     xs = candidates(spec.space, spec.screen, spec.screen_seed)
+    if cable_variables(spec) and admissible(spec, spec.space.initial) is None:
+        rec = _screen_per_cable(spec, xs, progress)
+        return {**rec, "seconds": time.perf_counter() - t0}
     reasons = [admissible(spec, x) for x in xs]
     ok = [i for i, r in enumerate(reasons) if r is None]
     n = int(np.asarray(spec.training.states.in_workspace).sum())

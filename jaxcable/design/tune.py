@@ -36,17 +36,20 @@ shares.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, NamedTuple
+import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxcable import stats
 from jaxcable.design.objectives import (
     DEFAULT_WEIGHTS,
     CostWeights,
     aggregate,
     size_cost,
+    soft_clean,
     sp_tension_margin,
     state_costs,
 )
@@ -58,10 +61,12 @@ from jaxcable.studies.engine import compute
 from jaxcable.studies.spec import StudySpec
 
 __all__ = [
+    "KINDS",
     "TuneSpec",
     "Verdict",
     "objective",
     "value_and_grad",
+    "sp_only",
     "admissible",
     "evaluate",
     "evaluate_states",
@@ -71,6 +76,10 @@ __all__ = [
     "paired_verdict",
     "shared_states",
 ]
+
+
+#: The recovery terms of a tuning objective (:class:`TuneSpec` ``kind``).
+KINDS = ("cost", "clean")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,13 +92,22 @@ class TuneSpec:
         held_out: the held-out failure states (a study with another seed).
         space: the design variables.
         weights: the smooth recovery cost's weights.
+        kind: the recovery term of the objective: ``"cost"`` (the smooth recovery cost,
+            ``weights``) or ``"clean"`` (minus the clean-share surrogate,
+            :func:`~jaxcable.design.objectives.soft_clean`, at ``temperature``).
+        temperature: the surrogate's temperature, a share of the limits' ranges.
         sp_margin_N: the static tension margin [N] asked for at each SP; sp_weight: per N^2
             of margin missing.
         size_torque, size_rho: the size cost per N m of torque range and per m of drum radius.
         maxiter: L-BFGS-B iterations (per start).
+        maxfun: L-BFGS-B evaluations of the objective and its gradient per start, line
+            searches included (0: SciPy's default cap, 15000).
         screen: candidate designs of the screen (0: no screen, one start from the initial
             design); refine: the best screened designs refined by L-BFGS-B; screen_seed: the
-            seed of the candidates' quasi-random sequence (:mod:`jaxcable.design.screen`).
+            seed of the candidates' quasi-random sequence (:mod:`jaxcable.design.screen`);
+            screen_states: per cable, the candidates are judged on the first
+            ``screen_states`` training states and the best ``finalists`` of each cable again on
+            all of them (successive halving; 0: every candidate on all states).
         chunk_states: failure cases per batch of the verdict rollouts (a fixed shape: one
             compilation).
         name, description, text, source: labels and the file's text and path.
@@ -99,14 +117,19 @@ class TuneSpec:
     held_out: StudySpec
     space: DesignSpace
     weights: CostWeights = DEFAULT_WEIGHTS
+    kind: str = "cost"
+    temperature: float = 0.01
     sp_margin_N: float = 2.0
     sp_weight: float = 1.0
     size_torque: float = 0.0
     size_rho: float = 0.0
     maxiter: int = 20
+    maxfun: int = 0
     screen: int = 0
     refine: int = 3
     screen_seed: int = 0
+    screen_states: int = 0
+    finalists: int = 4
     chunk_states: int = 512
     name: str = "tune"
     description: str = ""
@@ -118,11 +141,24 @@ class TuneSpec:
             x = getattr(self, name)
             if not (isinstance(x, int | float) and np.isfinite(x) and x >= 0):
                 raise InputError(f"{name}: expected a non-negative number, got {x!r}", field=name)
+        if self.kind not in KINDS:
+            raise InputError(
+                f"kind: expected one of {', '.join(map(repr, KINDS))}, got {self.kind!r}",
+                field="kind",
+            )
+        if not (isinstance(self.temperature, int | float) and self.temperature > 0):
+            raise InputError(
+                f"temperature: expected a positive number, got {self.temperature!r}",
+                field="temperature",
+            )
         for name, lo in (
             ("maxiter", 1),
+            ("maxfun", 0),
             ("screen", 0),
             ("refine", 1),
             ("screen_seed", 0),
+            ("screen_states", 0),
+            ("finalists", 1),
             ("chunk_states", 1),
         ):
             x = getattr(self, name)
@@ -158,34 +194,132 @@ def _cases(states, sp: dict) -> tuple[FailureCase, np.ndarray]:
     return dataclasses.replace(cases, sp=table[row]), run
 
 
+def _terms(kind: str, temperature: float, weights: CostWeights, summary) -> jax.Array:
+    """Each training state's term ``(B,)``: its surrogate clean indicator or its cost."""
+    if kind == "clean":
+        return soft_clean(summary, temperature)
+    return state_costs(summary, weights)
+
+
+def _per_state_terms(spec: TuneSpec, summary) -> jax.Array:
+    return _terms(spec.kind, spec.temperature, spec.weights, summary)
+
+
+def _aggregate_terms(spec: TuneSpec, q: jax.Array) -> jax.Array:
+    """The recovery term from the per-state terms: minus the mean surrogate (``clean``) or
+    the mean plus the weighted CVaR of the costs (``cost``)."""
+    if spec.kind == "clean":
+        return -jnp.mean(q)
+    return aggregate(q, spec.weights)
+
+
+def _sp_penalty(spec: TuneSpec, robot, sp: dict) -> jax.Array:
+    margins = jnp.stack([sp_tension_margin(robot, p, b) for b, p in sorted(sp.items())])
+    return spec.sp_weight * jnp.sum(jnp.maximum(spec.sp_margin_N - margins, 0.0) ** 2)
+
+
 def objective(spec: TuneSpec, x):
     r"""``(J, parts)`` of the design ``x`` on the training states; ``parts``: the recovery
-    cost, the SP penalty, the size cost and the rollout's summary."""
+    term (the smooth cost, or minus the clean-share surrogate: ``spec.kind``), the SP
+    penalty, the size cost and the rollout's summary."""
     settings0 = spec.training.settings_at(spec.planning, {})
     robot, settings, sp = spec.space.apply(x, spec.training.robot, settings0, spec.training.sp)
     cases, _ = _cases(spec.training.states, sp)
     _, summary = rollout(robot, cases, settings)
-    recovery = aggregate(state_costs(summary, spec.weights), spec.weights)
-    margins = jnp.stack([sp_tension_margin(robot, p, b) for b, p in sorted(sp.items())])
-    penalty = spec.sp_weight * jnp.sum(jnp.maximum(spec.sp_margin_N - margins, 0.0) ** 2)
+    recovery = _aggregate_terms(spec, _per_state_terms(spec, summary))
+    penalty = _sp_penalty(spec, robot, sp)
     size = size_cost(robot, spec.size_torque, spec.size_rho)
     parts = {"recovery": recovery, "sp_penalty": penalty, "size": size, "summary": summary}
     return recovery + penalty + size, parts
 
 
-def value_and_grad(spec: TuneSpec):
-    r"""A jitted ``x -> (J, dJ/dx)`` (forward mode)."""
+@functools.cache
+def _terms_jacobian(kind: str, temperature: float, weights: CostWeights):
+    r"""The jitted ``(robot, settings, cases) -> (dq/dshift (B, 3), q (B,))``: the per-state
+    terms of the objective and their Jacobian w.r.t. one shift of every case's SP (forward
+    mode, 3 tangents). It depends on the batch's shapes and the objective's kind only, not on
+    the design: every safe-pose tuning of a batch size shares one compiled program."""
 
-    def f(x):
-        value, _ = objective(spec, x)
-        return value, value
-
-    jac = jax.jacfwd(f, has_aux=True)
+    def per_state(robot, settings, cases, shift):
+        cases = dataclasses.replace(cases, sp=cases.sp + shift[None, :])
+        _, summary = rollout(robot, cases, settings)
+        q = _terms(kind, temperature, weights, summary)
+        return q, q
 
     @jax.jit
+    def core(robot, settings, cases):
+        shift = jnp.zeros(3, cases.sp.dtype)
+        return jax.jacfwd(per_state, argnums=3, has_aux=True)(robot, settings, cases, shift)
+
+    return core
+
+
+def sp_only(space: DesignSpace) -> bool:
+    """Whether every design variable is a safe-pose coordinate (a separable design: the
+    states of broken cable ``b`` depend on the coordinates of ``b``'s SP alone)."""
+    return all(v.name.startswith("sp.") for v in space.variables)
+
+
+def value_and_grad(spec: TuneSpec, separable: bool | None = None):
+    r"""A jitted ``x -> (J, dJ/dx)`` (forward mode).
+
+    A design of safe poses only (:func:`sp_only`) is separable: state ``s`` depends on the SP
+    of its own broken cable alone, so the recovery term's gradient needs three tangents
+    whatever the number of cables: the Jacobian ``dq_s / dsp_s (B, 3)`` of the per-state
+    terms ``q`` (surrogate or cost) by ``jax.jacfwd`` w.r.t. one shift added to every state's
+    SP, weighted by ``dR/dq_s`` (the aggregation ``R``: the mean, the CVaR) and summed per
+    cable onto its variables. Exact (tested against the plain ``jax.jacfwd``); 12 variables
+    of four cables cost what 3 of one cable do. Otherwise (or ``separable=False``)
+    ``jax.jacfwd`` of the objective."""
+    if separable is None:
+        separable = sp_only(spec.space)
+    if separable and not sp_only(spec.space):
+        raise InputError(
+            "separable: the design sets robot or strategy floats, not safe poses only",
+            field="separable",
+        )
+    if not separable:
+
+        def f(x):
+            value, _ = objective(spec, x)
+            return value, value
+
+        jac = jax.jacfwd(f, has_aux=True)
+
+        @jax.jit
+        def vg(x):
+            grad, value = jac(x)
+            return value, grad
+
+        return vg
+
+    states = spec.training.states
+    broken = np.asarray(states.broken)[np.flatnonzero(states.in_workspace)]
+    names = [v.name.split(".") for v in spec.space.variables]
+    select = np.zeros((len(names), broken.size, 3))  # variable k <- (state, axis)
+    for k, (_, cable, axis) in enumerate(names):
+        select[k, broken == int(cable) - 1, "xyz".index(axis)] = 1.0
+
+    core = _terms_jacobian(spec.kind, spec.temperature, spec.weights)
+    settings0 = spec.training.settings_at(spec.planning, {})
+
+    def rest(x):  # the SP penalty and the size cost: cheap, reverse mode
+        robot, _, sp = spec.space.apply(
+            x, spec.training.robot, spec.training.settings, spec.training.sp
+        )
+        return _sp_penalty(spec, robot, sp) + size_cost(robot, spec.size_torque, spec.size_rho)
+
+    rest_vg = jax.jit(jax.value_and_grad(rest))
+
     def vg(x):
-        grad, value = jac(x)
-        return value, grad
+        x = jnp.asarray(x)
+        robot, settings, sp = spec.space.apply(x, spec.training.robot, settings0, spec.training.sp)
+        cases, _ = _cases(states, sp)
+        jq, q = core(robot, settings, cases)  # (B, 3), (B,): the compiled rollout Jacobian
+        value, dq = jax.value_and_grad(lambda q_: _aggregate_terms(spec, q_))(q)
+        grad = jnp.einsum("kbj,bj->k", jnp.asarray(select, x.dtype), dq[:, None] * jq)
+        v_rest, g_rest = rest_vg(x)
+        return value + v_rest, grad + g_rest
 
     return vg
 
@@ -327,18 +461,15 @@ def evaluate(spec: TuneSpec, x, study: StudySpec | None = None, chunk_states: in
     return verdict_metrics(evaluate_states(spec, x, study, chunk_states))
 
 
-def paired_verdict(initial: Verdict, final: Verdict, intervals: Any = None) -> dict:
+def paired_verdict(initial: Verdict, final: Verdict) -> dict:
     r"""The initial and the final design on the same states: the clean share of each, the
     states that flip and the paired difference of the clean shares.
 
     Over the ``n`` states that both simulated, with ``b`` states clean only with the final
     design (not -> clean) and ``c`` clean only with the initial one (clean -> not), the
-    difference is ``final - initial = (b - c) / n``. ``intervals``: an object with
-    ``wilson_interval(k, n)`` and ``paired_difference(x, y, mask=...)``
-    (:mod:`jaxcable.report.stats`: Wilson's score interval of each share and Newcombe's
-    paired hybrid score interval of the difference, 95 %); None leaves the intervals out
-    (this layer does not import the report layer). State indices are positions in the
-    states' order.
+    difference is ``final - initial = (b - c) / n``, with 95 % intervals
+    (:mod:`jaxcable.stats`: Wilson's score interval of each share, Newcombe's paired hybrid
+    score interval of the difference). State indices are positions in the states' order.
     """
     sim = np.asarray(initial.simulated, bool) & np.asarray(final.simulated, bool)
     c0 = np.asarray(initial.clean, bool) & sim
@@ -355,21 +486,19 @@ def paired_verdict(initial: Verdict, final: Verdict, intervals: Any = None) -> d
             "recovery_time_p50_s": m["recovery_time_p50_s"],
             "recovery_time_p95_s": m["recovery_time_p95_s"],
         }
-        if intervals is not None:
-            row["clean_share_ci95"] = list(intervals.wilson_interval(int(c.sum()), n))
+        row["clean_share_ci95"] = list(stats.wilson_interval(int(c.sum()), n))
         out[label] = row
     out["clean_to_not"] = {"count": int(lost.size), "states": lost.tolist()}
     out["not_to_clean"] = {"count": int(gained.size), "states": gained.tolist()}
     out["both_clean"] = int((c0 & c1).sum())
     out["neither_clean"] = int((sim & ~c0 & ~c1).sum())
     out["difference"] = (gained.size - lost.size) / n if n else float("nan")
-    if intervals is not None:
-        pd = intervals.paired_difference(c1, c0, mask=sim)
-        out["difference_ci95"] = [float(pd.lo), float(pd.hi)]
-        out["method"] = (
-            "Wilson score intervals (Wilson 1927) of each share; Newcombe's hybrid score "
-            "interval for paired shares (Newcombe 1998b, method 10) of the difference"
-        )
+    pd = stats.paired_difference(c1, c0, mask=sim)
+    out["difference_ci95"] = [float(pd.lo), float(pd.hi)]
+    out["method"] = (
+        "Wilson score intervals (Wilson 1927) of each share; Newcombe's hybrid score "
+        "interval for paired shares (Newcombe 1998b, method 10) of the difference"
+    )
     return out
 
 

@@ -7,8 +7,9 @@ Both are failure-study files (``[robot]``, ``[states]``, ``[safe_pose]``, ``[str
 * tuning: ``[design]`` (the variables: ``"sp.3.x" = {min, max[, initial]}``,
   ``"robot.rho" = {...}``, ``"settings.kp_line" = {...}``), ``[held_out]`` (``count``,
   ``seed``: the held-out states, the training states' sampling with another seed),
-  ``[objective]`` (the cost's weights, the SP margin, the size cost), ``[optimizer]``
-  (``maxiter``), ``[screen]`` (``count`` candidate designs, the best ``refine`` of them
+  ``[objective]`` (``kind``: ``"cost"`` or ``"clean"``, the cost's weights or the
+  surrogate's ``temperature``, the SP margin, the size cost), ``[optimizer]``
+  (``maxiter``, ``maxfun``), ``[screen]`` (``count`` candidate designs, the best ``refine`` of them
   refined, ``seed`` of their sequence; ``count = 0``: no screen) and ``[run]``
   (``chunk_states``: the verdict rollouts' batch);
 * sensitivity: ``[sensitivity]`` (``params``: ``"all"`` or a list such as
@@ -32,7 +33,7 @@ import numpy as np
 
 from jaxcable.design.objectives import DEFAULT_WEIGHTS, CostWeights
 from jaxcable.design.sensitivity import ROBOT_PARAMS, SETTINGS_PARAMS
-from jaxcable.design.tune import TuneSpec
+from jaxcable.design.tune import KINDS, TuneSpec
 from jaxcable.design.variables import DesignSpace, Variable
 from jaxcable.errors import ConfigError, InputError
 from jaxcable.io.study_file import study_from_dict
@@ -43,6 +44,8 @@ __all__ = ["DESIGN_DOC", "SensitivityFile", "load_tune", "load_sensitivity"]
 
 DESIGN_DOC = "docs/design.md"
 _OBJECTIVE = (
+    "kind",
+    "temperature",
     *(f.name for f in dataclasses.fields(CostWeights)),
     "sp_margin_N",
     "sp_weight",
@@ -76,10 +79,14 @@ def _study(data: dict, source: Source, base_dir, text: str) -> StudySpec:
 _KEYS = {
     "held_out": ("held_out",),
     "maxiter": ("optimizer", "maxiter"),
+    "maxfun": ("optimizer", "maxfun"),
     "screen": ("screen", "count"),
     "refine": ("screen", "refine"),
     "screen_seed": ("screen", "seed"),
+    "screen_states": ("screen", "states"),
+    "finalists": ("screen", "finalists"),
     "chunk_states": ("run", "chunk_states"),
+    "temperature": ("objective", "temperature"),
 }
 
 
@@ -189,27 +196,37 @@ def load_tune(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> 
         if "count" in held:
             states["count"] = as_int(held, "count", source, ("held_out",))
     held_out = _study(held_data, source, base, text)
-    scr = table(own, "screen", ("count", "refine", "seed"), source)
+    scr = table(own, "screen", ("count", "refine", "seed", "states", "finalists"), source)
     screen = {
         field: as_int(scr, key, source, ("screen",), lo=lo)
         for field, key, lo in (
             ("screen", "count", 0),
             ("refine", "refine", 1),
             ("screen_seed", "seed", 0),
+            ("screen_states", "states", 0),
+            ("finalists", "finalists", 1),
         )
         if key in scr
     }
     run = rest.get("run")
     if isinstance(run, dict) and "chunk_states" in run:  # checked by the study's parser
         screen["chunk_states"] = run["chunk_states"]
-    obj = table(own, "objective", _OBJECTIVE, source)
+    obj = dict(table(own, "objective", _OBJECTIVE, source))
+    kind = obj.pop("kind", "cost")
+    if kind not in KINDS:
+        raise source.error(
+            ("objective", "kind"),
+            f"is {kind!r}",
+            f"use one of {', '.join(map(repr, KINDS))} (docs/design.md, 'Objectives')",
+        )
     values = {k: as_float(obj, k, source, ("objective",), nonneg=True) for k in obj}
     weights = {
         k: v for k, v in values.items() if k in {f.name for f in dataclasses.fields(CostWeights)}
     }
     others = {k: v for k, v in values.items() if k not in weights}
-    opt = table(own, "optimizer", ("maxiter",), source)
+    opt = table(own, "optimizer", ("maxiter", "maxfun"), source)
     maxiter = as_int(opt, "maxiter", source, ("optimizer",)) if "maxiter" in opt else 20
+    maxfun = as_int(opt, "maxfun", source, ("optimizer",), lo=0) if "maxfun" in opt else 0
     space = _space(_design_table(own, source), training, source)
     try:
         return TuneSpec(
@@ -217,7 +234,9 @@ def load_tune(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> 
             held_out=held_out,
             space=space,
             weights=CostWeights(**weights),
+            kind=kind,
             maxiter=maxiter,
+            maxfun=maxfun,
             name=data.get("name", Path(path).stem),
             description=data.get("description", ""),
             text=text,

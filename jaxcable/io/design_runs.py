@@ -35,17 +35,24 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
 
+from jaxcable import stats
 from jaxcable._version import __version__
 from jaxcable.design.optimize import minimize_bounded
-from jaxcable.design.screen import ranking, run_screen
+from jaxcable.design.screen import (
+    cable_variables,
+    compose,
+    per_cable_metrics,
+    ranking,
+    run_screen,
+)
 from jaxcable.design.sensitivity import Sensitivity, elasticities
 from jaxcable.design.tune import (
     TuneSpec,
+    Verdict,
     admissible,
     evaluate_states,
     objective,
@@ -193,8 +200,16 @@ def _screen(spec: TuneSpec, out: Path, state: str, say) -> dict:
             pass
     rec = run_screen(spec, progress=say)
     good = [m for m in rec["metrics"] if m is not None]
+    if rec.get("per_cable"):
+        for c, tab in rec["per_cable"].items():
+            best = tab["order"][0]
+            say(
+                f"{spec.name}: screen, cable {c}: {sum(m is not None for m in tab['metrics'])} "
+                f"admissible SPs, best {_share(tab['metrics'][best])} (candidate {best}), the "
+                f"initial SP {_share(tab['metrics'][0])}"
+            )
     say(
-        f"{spec.name}: screen done in {rec['seconds']:.1f} s: {len(good)} candidates judged, "
+        f"{spec.name}: screen done in {rec['seconds']:.1f} s: {len(good)} designs judged, "
         f"best training clean share {_share(rec['metrics'][rec['order'][0]])} (candidate "
         f"{rec['order'][0]}; the initial design: {_share(rec['metrics'][0])}); refining "
         f"candidates {rec['starts']}"
@@ -262,6 +277,7 @@ def _refine(
         spec.space.lower,
         spec.space.upper,
         maxiter=spec.maxiter,
+        maxfun=spec.maxfun or None,
         start=start,
         on_iterate=record,
     )
@@ -275,22 +291,69 @@ def _refine(
     return {"rows": mine, "optimizer": info}
 
 
+def _better(a: Verdict, b: Verdict, mask: np.ndarray) -> bool:
+    """Whether ``a`` recovers more of the states ``mask`` cleanly than ``b``, by Newcombe's
+    paired 95 % interval of the difference (its lower end above 0)."""
+    sim = np.asarray(a.simulated, bool) & np.asarray(b.simulated, bool) & mask
+    if not sim.any():
+        return False
+    return stats.paired_difference(np.asarray(a.clean), np.asarray(b.clean), mask=sim).lo > 0
+
+
+def choose(spec: TuneSpec, v_ref: dict[int, Verdict], v_start: list[Verdict]) -> dict:
+    r"""The final design from the refined designs (``v_ref``: start -> its training verdict;
+    admissible ones only) and the screened starts (``v_start``), by the training verdict.
+
+    **A refined design replaces its start only where it recovers more training states
+    cleanly by a paired 95 % interval that excludes 0** (:func:`jaxcable.stats.
+    paired_difference`): both were chosen on the training states (the start by the screen,
+    the refined design by the objective), so a point or two more there is as likely the
+    winner's curse as a better design. Among the starts so decided, the best by
+    :func:`~jaxcable.design.screen.ranking`. Per cable (a separable design,
+    :func:`~jaxcable.design.screen.cable_variables`), each cable decides on its own states.
+
+    Returns ``{"replaces": [per start: bool, or {cable: bool}], "start", "design",
+    "picks"}``: one design (``picks`` None; ``design`` ``"refined"`` or ``"screened"``), or
+    per cable (``design`` ``"composed"``, ``picks``: ``{cable: (pool index, label)}``, the
+    pool being the admissible refined designs in start order, then the starts)."""
+    cables = cable_variables(spec)
+    broken = np.asarray(spec.training.states.broken)
+    groups = {b: broken == b for b in cables} or {None: np.ones(broken.shape, bool)}
+    ref_keys = sorted(v_ref)
+    n_ref = len(ref_keys)
+    replaces = {g: [False] * len(v_start) for g in groups}
+    picks = {}
+    for g, mask in groups.items():
+        options = []  # (pool index, label, verdict) of each start as decided
+        for k, vs in enumerate(v_start):
+            if k in v_ref and _better(v_ref[k], vs, mask):
+                options.append((ref_keys.index(k), f"refined {k}", v_ref[k]))
+                replaces[g][k] = True
+            else:
+                options.append((n_ref + k, f"screened {k}", vs))
+        table = [
+            verdict_metrics(v._replace(simulated=np.asarray(v.simulated, bool) & mask))
+            for _, _, v in options
+        ]
+        i, label, _ = options[ranking(table)[0]]
+        picks[g] = (i, label)
+    if not cables:
+        design, k = picks[None][1].split()
+        return {"replaces": replaces[None], "start": int(k), "design": design, "picks": None}
+    per = [{str(b + 1): replaces[b][k] for b in cables} for k in range(len(v_start))]
+    return {"replaces": per, "start": None, "design": "composed", "picks": picks}
+
+
 def run_tune(
     spec: TuneSpec,
     out: str | Path,
     *,
     overwrite: bool = False,
     progress: Callable[[str], None] | None = None,
-    intervals: Any = None,
 ) -> dict:
     r"""Tune ``spec`` into the folder ``out`` (see the module docstring); resumes from the
     screen (``screen.json``) and the last iterate of each start in ``out/history.jsonl``.
-    Returns the result dict (also ``result.json``).
-
-    ``intervals``: :mod:`jaxcable.report.stats` (or an object with its ``wilson_interval``
-    and ``paired_difference``) for the paired held-out verdict's 95 % intervals; this layer
-    sits below the report layer and does not import it (the CLI passes it). None: the paired
-    verdict without intervals."""
+    Returns the result dict (also ``result.json``)."""
     out = Path(out)
     say = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
     state = check_run_dir(out, "tune", spec.text, overwrite=overwrite)
@@ -309,36 +372,50 @@ def run_tune(
     runs = [_refine(spec, vg, k, len(xs), x, rows, hist_path, say) for k, x in enumerate(xs)]
     bests = [min(r["rows"], key=lambda row: row["objective"]) for r in runs]
     finals = [np.asarray(b["x"]) for b in bests]
-    training, point = None, "refined"
+    training, point, final_v = None, "refined", None
     if screen is None:  # one start: its best iterate by the objective (as before the screen)
         chosen, by = 0, "objective"
     else:  # the refined designs and their screened starts, judged by the training verdict
         say(f"{spec.name}: {len(finals)} refined design(s) judged on the training states")
         reasons = [admissible(spec, x) for x in finals]
         ok = [k for k, r in enumerate(reasons) if r is None]
+        # The refined designs and their starts rolled out again, state by state (the paired
+        # rule below compares them on the same states).
+        pool_x = [finals[k] for k in ok] + xs
+        vs = verdicts(spec, np.stack(pool_x), chunk_states=screen["chunk_states"])
+        v_ref = dict(zip(ok, vs[: len(ok)], strict=True))
+        v_start = vs[len(ok) :]
         metrics: list[dict | None] = [None] * len(finals)
-        if ok:
-            vs = verdicts(
-                spec, np.stack([finals[k] for k in ok]), chunk_states=screen["chunk_states"]
-            )
-            for k, v in zip(ok, vs, strict=True):
-                metrics[k] = verdict_metrics(v)
+        for k, v in v_ref.items():
+            metrics[k] = verdict_metrics(v)
         for k, r in enumerate(runs):
             r["training"], r["reason"] = metrics[k], reasons[k]
-        # A refined design first: it wins a tie with its start. The starts stay in the pool
-        # because the smooth objective and the verdict disagree: in the shipped tuning all
-        # three refinements lowered the training clean share (docs/design.md).
-        pool = [(k, "refined") for k in range(len(runs))] + [
-            (k, "screened") for k in range(len(runs))
-        ]
-        scores = metrics + [screen["metrics"][c] for c in cands]
-        best = ranking(scores)[0]
-        (chosen, point), by = pool[best], "training verdict"
-        training = {"initial": screen["metrics"][0], "final": scores[best]}
+        choice = choose(spec, v_ref, v_start)
+        composed = None
+        for k, r in enumerate(runs):
+            r["replaces_start"] = choice["replaces"][k]
+        if choice["picks"] is None:  # one design chosen whole
+            chosen, point = choice["start"], choice["design"]
+            by = "training verdict"
+            final_v = v_ref[chosen] if point == "refined" else v_start[chosen]
+        else:  # per cable
+            x_c, final_v = compose(
+                spec, pool_x, vs, {b: i for b, (i, _) in choice["picks"].items()}
+            )
+            composed = {
+                "x": x_c,
+                "picks": {str(b + 1): label for b, (_, label) in choice["picks"].items()},
+            }
+            chosen, point, by = 0, "composed", "training verdict per cable"
+        initial = screen.get("initial_training", screen["metrics"][0])
+        training = {"initial": initial, "final": verdict_metrics(final_v)}
     # The chosen design: a start's best iterate, or (screened) its first.
-    last = bests[chosen] if point == "refined" else runs[chosen]["rows"][0]
-    x_final = np.asarray(last["x"])
-    parts, values = {}, {"final": last["objective"]}
+    if point == "composed":
+        x_final, values = np.asarray(composed["x"]), {}
+    else:
+        last = bests[chosen] if point == "refined" else runs[chosen]["rows"][0]
+        x_final, values = np.asarray(last["x"]), {"final": last["objective"]}
+    parts = {}
     for label, x in (("initial", x0), ("final", x_final)):
         value, p = objective(spec, jnp.asarray(x))
         parts[label] = {k: float(p[k]) for k in ("recovery", "sp_penalty", "size")}
@@ -352,8 +429,17 @@ def run_tune(
     held = {
         "initial": verdict_metrics(v0),
         "final": verdict_metrics(v1),
-        "paired": paired_verdict(v0, v1, intervals),
+        "paired": paired_verdict(v0, v1),
     }
+    if cable_variables(spec):  # the paired verdict of each cable on its own states
+        broken = np.asarray(spec.held_out.states.broken)
+        held["per_cable"] = {
+            str(b + 1): paired_verdict(
+                v0._replace(simulated=np.asarray(v0.simulated) & (broken == b)),
+                v1._replace(simulated=np.asarray(v1.simulated) & (broken == b)),
+            )
+            for b in cable_variables(spec)
+        }
     starts = []
     for k, (r, b, c) in enumerate(zip(runs, bests, cands, strict=True)):
         first = r["rows"][0]
@@ -374,6 +460,7 @@ def run_tune(
             row["training_initial"] = screen["metrics"][c]
             row["training_final"] = r["training"]
             row["not_admissible"] = r["reason"]
+            row["replaces_start"] = r["replaces_start"]
         starts.append(row)
     result = {
         "name": spec.name,
@@ -390,7 +477,32 @@ def run_tune(
         "best_iteration": starts[chosen]["best_iteration"],
         "optimizer": runs[chosen]["optimizer"],
         "starts": starts,
-        "chosen": {"start": chosen, "candidate": cands[chosen], "design": point, "by": by},
+        "chosen": {
+            "start": chosen,
+            "candidate": cands[chosen],
+            "design": point,
+            "by": by,
+            **({} if point != "composed" else {"picks": composed["picks"]}),
+            **(
+                {}
+                if screen is None
+                else {
+                    "rule": "a refined design replaces its start only where it recovers more "
+                    "training states cleanly by a paired 95 % interval that excludes 0 "
+                    "(Newcombe); then the best start by the training verdict"
+                }
+            ),
+        },
+        "training_per_cable": None
+        if screen is None or not cable_variables(spec)
+        else {
+            str(b + 1): {
+                "initial": (screen.get("initial_per_cable") or {}).get(str(b + 1))
+                or screen["per_cable"][str(b + 1)]["metrics"][0],
+                "final": m,
+            }
+            for b, m in per_cable_metrics(spec, final_v).items()
+        },
         "screen": None if screen is None else _screen_table(spec, screen),
         "training_states": int(spec.training.states.in_workspace.sum()),
         "training": training,
@@ -403,7 +515,7 @@ def run_tune(
 
 def _screen_table(spec: TuneSpec, screen: dict) -> dict:
     """The screen for ``result.json``: every candidate with its params and training verdict."""
-    rows = []
+    rows, comp = [], screen.get("composite") or []
     for i, x in enumerate(np.asarray(screen["x"], float)):
         m = screen["metrics"][i]
         rows.append(
@@ -416,12 +528,15 @@ def _screen_table(spec: TuneSpec, screen: dict) -> dict:
                 "training_clean_share": None if m is None else m["clean_share"],
                 "training_recovery_time_p95_s": None if m is None else m["recovery_time_p95_s"],
                 "training": m,
+                "composite": comp[i] if i < len(comp) else None,
             }
         )
     return {
         "count": spec.screen,
         "refine": spec.refine,
         "seed": spec.screen_seed,
+        "states": screen.get("screen_states"),
+        "finalists": screen.get("finalists"),
         "ranked_by": "training clean share, then the smaller recovery time p95",
         "order": list(screen["order"]),
         "starts": list(screen["starts"]),

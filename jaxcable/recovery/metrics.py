@@ -377,6 +377,21 @@ METRICS: tuple[Metric, ...] = (
         phased=True,
         empty_nan=True,
     ),
+    _m(
+        "limit_excess",
+        "float",
+        "1",
+        "strategy",
+        "max",
+        """The largest excess over its
+       tolerance of a torque (static and speed-dependent bounds, live motors), the commanded
+       force's shortfall or a live plant tension (every substep), as a share of the limit's
+       range: positive exactly where one of them is violated (torque_saturated_steps,
+       speed_saturated_steps, tension_shortfall_steps, plant_tension_violations); negative,
+       the closest approach (the margin the design surrogate smooths, docs/design.md).""",
+        phased=True,
+        empty_nan=True,
+    ),
     # --- phase-specific ---
     _m(
         "connect_failed_steps",

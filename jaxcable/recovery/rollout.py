@@ -618,8 +618,9 @@ def observe(
     shortfalls: ``tau_max - tau_min``)."""
     robot, settings, dt = ctx.robot, ctx.settings, ctx.dt
     m = robot.n_cables
-    tol_c = settings.limit_tol * (robot.c_max - robot.c_min)  # (m,) [N m]
-    tol_t = settings.limit_tol * (robot.tau_max - robot.tau_min)  # (m,) [N]
+    c_rng, t_rng = robot.c_max - robot.c_min, robot.tau_max - robot.tau_min  # (m,)
+    tol_c = settings.limit_tol * c_rng  # (m,) [N m]
+    tol_t = settings.limit_tol * t_rng  # (m,) [N]
     live = (jnp.arange(m) != case.broken)[None, :]  # (1, m): after the failure
     taus = pl.taus  # (substeps, m)
     tau_live = jnp.where(live, taus, jnp.nan)
@@ -650,6 +651,30 @@ def observe(
         "retightening_peak_N": jnp.where(in_window, rnanmax(rnanmax(tau_live)), -jnp.inf),
         "min_live_tension_N": rnanmin(rnanmin(tau_live)),
         "max_live_tension_N": rnanmax(rnanmax(tau_live)),
+        # Every violation criterion above as one signed excess over its tolerance (a share
+        # of the limit's range): > 0 exactly where one of them is met.
+        "limit_excess": jnp.maximum(
+            jnp.maximum(
+                rmax(
+                    jnp.where(motor, (jnp.maximum(cmd.beyond, cmd.beyond_speed) - tol_c), -jnp.inf)
+                    / c_rng
+                ),
+                (cmd.shortfall - rmax(tol_t)) / rmax(t_rng),
+            ),
+            rmax(
+                rmax(
+                    jnp.where(
+                        live,
+                        jnp.maximum(
+                            (robot.tau_min - tol_t)[None, :] - taus,
+                            taus - (robot.tau_max + tol_t)[None, :],
+                        )
+                        / t_rng[None, :],
+                        -jnp.inf,
+                    )
+                )
+            ),
+        ),
         "connect_failed_steps": in_connect & ~cn.ok,
         "connect_fallback_steps": in_connect & cn.ok & cn.fallback,
         "line_infeasible_steps": on_line & ~jnp.isfinite(lo.lo),
