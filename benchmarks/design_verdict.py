@@ -38,13 +38,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def _cables(spec) -> dict[int, np.ndarray]:
     """``{cable: variable indices}`` of a safe-pose design (one cable included)."""
-    out: dict[int, list[int]] = {}
-    for i, name in enumerate(spec.space.names):
-        kind, cable, _ = name.split(".")
-        if kind != "sp":
-            raise SystemExit(f"{name}: this benchmark judges safe-pose designs only")
-        out.setdefault(int(cable) - 1, []).append(i)
-    return {b: np.asarray(v) for b, v in sorted(out.items())}
+    from jaxcable.design.screen import sp_groups
+
+    groups = sp_groups(spec.space)
+    if not groups:
+        raise SystemExit(f"{list(spec.space.names)}: this benchmark judges safe-pose designs only")
+    return groups
 
 
 def _held_out_key(spec) -> list:
@@ -62,21 +61,13 @@ def _held_out_key(spec) -> list:
 def brute_force(spec, count: int, seed: int, chunk: int) -> dict:
     """Each cable's ``count`` R-sequence SPs on the held-out states: per cable, the table
     of held-out verdicts and the best (the initial SPs elsewhere)."""
-    from jaxcable.design.screen import candidates, ranking
-    from jaxcable.design.tune import admissible, verdict_metrics, verdicts
+    from jaxcable.design.screen import candidates, ranking, repair_per_cable
+    from jaxcable.design.tune import verdict_metrics, verdicts
 
     cables = _cables(spec)
     xs = candidates(spec.space, count, seed)[1:]  # row 0 is the initial design
-    x0 = spec.space.initial
-    designs = np.repeat(x0[None, :], len(xs), axis=0)
-    ok = {b: np.zeros(len(xs), bool) for b in cables}
-    for b, idx in cables.items():
-        for i, x in enumerate(xs):
-            y = np.array(x0, float)
-            y[idx] = x[idx]
-            if admissible(spec, y) is None:
-                designs[i, idx] = x[idx]
-                ok[b][i] = True
+    designs, reasons = repair_per_cable(spec, xs, cables)
+    ok = {b: np.array([r is None for r in reasons[b]]) for b in cables}
     run = np.flatnonzero(np.any(np.stack(list(ok.values())), axis=0))
     t0 = time.perf_counter()
     vs = verdicts(spec, designs[run], study=spec.held_out, chunk_states=chunk)

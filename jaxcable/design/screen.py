@@ -43,7 +43,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-from jaxcable.design.tune import TuneSpec, Verdict, admissible, verdict_metrics, verdicts
+from jaxcable.design.tune import (
+    TuneSpec,
+    Verdict,
+    admissible,
+    sp_only,
+    verdict_metrics,
+    verdicts,
+)
 from jaxcable.design.variables import DesignSpace
 from jaxcable.studies.states import quasi_random
 
@@ -51,21 +58,44 @@ __all__ = [
     "candidates",
     "rank_key",
     "ranking",
+    "sp_groups",
     "cable_variables",
+    "repair_per_cable",
     "per_cable_metrics",
     "compose",
     "run_screen",
 ]
 
 
-def _groups(space: DesignSpace) -> dict[int, np.ndarray]:
-    """``{cable: variable indices}`` of a design of several cables' safe poses, else ``{}``."""
-    if not all(v.name.startswith("sp.") for v in space.variables):
+def sp_groups(space: DesignSpace) -> dict[int, np.ndarray]:
+    """``{cable (0-based): variable indices}`` of a design of safe poses only (one cable
+    included), else ``{}``."""
+    if not sp_only(space):
         return {}
     out: dict[int, list[int]] = {}
     for i, name in enumerate(space.names):
         out.setdefault(int(name.split(".")[1]) - 1, []).append(i)
-    return {b: np.asarray(v) for b, v in sorted(out.items())} if len(out) > 1 else {}
+    return {b: np.asarray(v) for b, v in sorted(out.items())}
+
+
+def repair_per_cable(spec: TuneSpec, xs, groups: dict[int, np.ndarray]):
+    r"""Each design of ``xs`` with, per cable of ``groups``, its own SP where that SP is
+    admissible (:func:`~jaxcable.design.tune.admissible` with the other cables at the
+    initial design) and the initial SP elsewhere: ``(designs (k, n_vars), {cable: [reason or
+    None per design]})``."""
+    x0 = spec.space.initial
+    designs = np.repeat(x0[None, :], len(xs), axis=0)
+    reasons: dict[int, list] = {}
+    for b, idx in groups.items():
+        reasons[b] = []
+        for i, x in enumerate(xs):
+            y = np.array(x0, float)
+            y[idx] = np.asarray(x, float)[idx]
+            reason = admissible(spec, y)
+            reasons[b].append(reason)
+            if reason is None:
+                designs[i, idx] = y[idx]
+    return designs, reasons
 
 
 def candidates(space: DesignSpace, count: int, seed: int = 0) -> np.ndarray:
@@ -93,7 +123,8 @@ def ranking(table: list[dict | None]) -> list[int]:
 def cable_variables(spec: TuneSpec) -> dict[int, np.ndarray]:
     r"""``{cable (0-based): indices of its variables}`` for a design of safe poses only with
     more than one cable; ``{}`` otherwise (not separable per cable, or one cable)."""
-    return _groups(spec.space)
+    groups = sp_groups(spec.space)
+    return groups if len(groups) > 1 else {}
 
 
 def per_cable_metrics(spec: TuneSpec, v: Verdict, study=None) -> dict[int, dict]:
@@ -128,17 +159,7 @@ def _screen_per_cable(spec: TuneSpec, xs: np.ndarray, progress) -> dict:
     """The per-cable screen (module docstring); the same record as :func:`run_screen`."""
     cables = cable_variables(spec)
     x0 = spec.space.initial
-    reasons_b = {}
-    repaired = np.repeat(x0[None, :], len(xs), axis=0)
-    for b, idx in cables.items():
-        reasons_b[b] = []
-        for i, x in enumerate(xs):
-            y = np.array(x0, float)
-            y[idx] = x[idx]
-            reason = admissible(spec, y)
-            reasons_b[b].append(reason)
-            if reason is None:
-                repaired[i, idx] = x[idx]
+    repaired, reasons_b = repair_per_cable(spec, xs, cables)
     run = [i for i in range(len(xs)) if any(reasons_b[b][i] is None for b in cables)]
     full = spec.training
     two = 0 < spec.screen_states < full.states.n  # successive halving: a prefix first
@@ -159,16 +180,15 @@ def _screen_per_cable(spec: TuneSpec, xs: np.ndarray, progress) -> dict:
     rolled = verdicts(spec, repaired[run], study=stage1, chunk_states=chunk)
     for i, v in zip(run, rolled, strict=True):
         vs[i] = v
-    per_cable: dict[int, list] = {}
-    orders = {}
-    for b in cables:
-        per_cable[b] = [
-            per_cable_metrics(spec, vs[i], stage1)[b]
-            if reasons_b[b][i] is None and vs[i] is not None
-            else None
+    by_cable = [None if v is None else per_cable_metrics(spec, v, stage1) for v in vs]
+    per_cable = {
+        b: [
+            by_cable[i][b] if reasons_b[b][i] is None and by_cable[i] is not None else None
             for i in range(len(xs))
         ]
-        orders[b] = ranking(per_cable[b])
+        for b in cables
+    }
+    orders = {b: ranking(per_cable[b]) for b in cables}
     reasons = [
         next((f"cable {b + 1}: {reasons_b[b][i]}" for b in cables if reasons_b[b][i]), None)
         for i in range(len(xs))
