@@ -767,6 +767,12 @@ def _tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             f"  cable {cable}: {format_share(pc['initial']['clean'], k)} -> "
             f"{format_share(pc['final']['clean'], k)}, {format_diff(d)}"
         )
+    if "size_cost" in result["held_out"]:  # the verdict counts the actuators' size
+        size, score = result["held_out"]["size_cost"], result["held_out"]["score"]
+        lines.append(
+            f"  size cost {100 * size['initial']:.1f} -> {100 * size['final']:.1f} points; "
+            f"clean share less size {100 * score['initial']:.1f} -> {100 * score['final']:.1f}"
+        )
     print("\n".join(lines), file=sys.stderr)
     return 0
 

@@ -30,6 +30,7 @@ from jaxcable.design.tune import (
 from jaxcable.errors import ConfigError, InputError
 from jaxcable.io.design_file import load_tune
 from jaxcable.stats import paired_difference
+from jaxcable.studies.states import quasi_random
 
 ROOT = Path(__file__).resolve().parent.parent
 TUNE = ROOT / "sweeps" / "tune_safe_pose.toml"
@@ -240,6 +241,17 @@ def test_optimizer_reports_scipy_status():
     assert len(calls) == 3 and capped.evaluations == 3 and capped.status == 1
     assert not capped.success and "maxfun = 3" in capped.message
     np.testing.assert_array_equal(capped.last.x, [0.5, 0.5])  # no step was accepted
+    # A NaN gradient at the start: stopped there with the reason, not a search along NaN.
+    calls.clear()
+
+    def nan(x):
+        calls.append(1)
+        value, grad = vg(x)
+        return value, grad.at[0].set(jnp.nan)
+
+    stuck = minimize_bounded(nan, [0.5, 0.5], [0.0, 0.0], [1.0, 1.0], maxiter=30)
+    assert len(calls) == 1 and stuck.evaluations == 1 and stuck.status == 2
+    assert not stuck.success and "not finite at the start" in stuck.message
 
 
 def test_verdict_times_are_nan_where_the_sp_was_not_reached(spec):
@@ -276,6 +288,26 @@ TWO = [
     "optimizer.maxiter=1",
     "screen.refine=1",
 ]
+
+
+def test_candidates_of_several_cables_cover_each_cable_box_as_its_own_sequence():
+    """Several cables' SPs: each cable's block of the candidates is the 3-dimensional
+    R-sequence in that cable's box (the same points as a screen of that cable alone), not a
+    projection of one 6-dimensional sequence; one cable: the sequence of its variables."""
+    spec2 = load_tune(TUNE, [*TWO, "screen.count=5"])
+    xs = candidates(spec2.space, 7, 3)
+    np.testing.assert_array_equal(xs[0], spec2.space.initial)
+    u = quasi_random(7, 3, 3)
+    lo, sc = spec2.space.lower, spec2.space.scale
+    for c in ("2", "3"):
+        var = [spec2.space.names.index(f"sp.{c}.{a}") for a in "xyz"]
+        np.testing.assert_allclose(xs[1:, var], lo[var] + sc[var] * u, rtol=0, atol=1e-15)
+    six = lo + sc * quasi_random(7, 6, 3)
+    assert not np.allclose(xs[1:], six)  # not the 6-dimensional sequence
+    one = load_tune(TUNE, SCREEN)
+    np.testing.assert_array_equal(
+        candidates(one.space, 7, 3)[1:], one.space.lower + one.space.scale * quasi_random(7, 3, 3)
+    )
 
 
 def test_the_screen_and_the_choice_go_per_cable_and_composites_are_exact(tmp_path):
@@ -339,3 +371,46 @@ def test_successive_halving_judges_the_finalists_on_every_training_state(tmp_pat
     (v,) = verdicts(spec2, x[None], chunk_states=6)
     np.testing.assert_equal(verdict_metrics(v), screen["metrics"][-1])
     assert screen["metrics"][-1]["states"] == 6
+
+
+def test_with_a_size_cost_the_verdict_is_the_clean_share_less_the_size():
+    """An actuator design on the clean-share surrogate with a size weight: the screen ranks
+    by clean share less size cost, and a refined design that recovers the same states with a
+    smaller motor replaces its start (the paired interval's lower end plus the size saved is
+    above 0); without the sizes it would not (no more states clean)."""
+    from jaxcable.design.tune import Verdict, scored, scores_size, size_of
+    from jaxcable.io.design_runs import choose
+
+    act = load_tune(ROOT / "sweeps" / "tune_actuator.toml", ["states.count=400"])
+    assert act.kind == "clean" and act.size_torque > 0 and scores_size(act)
+    assert not scores_size(load_tune(ROOT / "sweeps" / "tune_actuator.toml", SMALL))
+    big, small = np.array([0.04, 4.0, -4.0]), np.array([0.04, 0.5, -0.5])
+    np.testing.assert_allclose(
+        [size_of(act, big), size_of(act, small)], np.array([8, 1]) * act.size_torque
+    )
+    n = act.training.states.n
+    sim = np.asarray(act.training.states.in_workspace, bool)
+    rng = np.random.default_rng(0)
+
+    def verdict(clean):
+        clean = clean & sim
+        t = np.where(clean, 1.0, np.nan)
+        return Verdict(sim, clean, clean, t, np.zeros(n, bool))
+
+    same = rng.random(n) < 0.8
+    v_big, v_small = verdict(same), verdict(same)
+    m = scored(act, verdict_metrics(v_big), big)
+    assert m["score"] == pytest.approx(m["clean_share"] - 8 * act.size_torque)
+    # The same states clean, 7 N m less torque range: replaces its start with the sizes only.
+    lo = paired_difference(v_small.clean, v_big.clean, mask=sim).lo
+    assert lo < 0 < lo + 7 * act.size_torque
+    sized = choose(act, {0: v_small}, [v_big], {0: small}, [big])
+    assert sized["replaces"] == [True] and sized["design"] == "refined"
+    plain = choose(act, {0: v_small}, [v_big])
+    assert plain["replaces"] == [False] and plain["design"] == "screened"
+    # Two starts, no refinement: the smaller motor with 2 states fewer clean ranks first.
+    fewer = same.copy()
+    fewer[np.flatnonzero(same & sim)[:2]] = False
+    two = choose(act, {}, [verdict(same), verdict(fewer)], {}, [big, small])
+    assert two["start"] == 1
+    assert choose(act, {}, [verdict(same), verdict(fewer)])["start"] == 0

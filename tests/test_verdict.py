@@ -114,6 +114,33 @@ def test_stage_metrics_count_a_saturating_demand_in_its_phase(case_file):
     assert int(mt.unpack(early)["torque_saturated_steps"].sum()) == 0
 
 
+def test_limit_excess_has_finite_derivatives_wrt_the_actuator_limits(case_file):
+    """The signed limit excess (the clean-share surrogate's input) w.r.t. the torque limits,
+    with the broken cable's motor out of it: forward mode against central differences. Its
+    first version divided the dead motor's -inf by c_max - c_min, and every derivative w.r.t.
+    c_min, c_max was NaN (the actuator tuning on the surrogate stopped at its start)."""
+    cf = case_file
+    carry, l0, sensed, tr, lo, cn = _line_setup(cf)
+    ctx = _ctx(cf, 0.6)
+    cmd = ro.command(ctx, cf.case, sensed, tr, jnp.asarray(0.5), cn)
+    cmd = cmd._replace(beyond=cmd.beyond.at[0].set(0.3))  # cable 1's demand beyond its limit
+    taus = jnp.tile(jnp.asarray([20.0, 20.0, 0.0, 20.0]), (4, 1))
+    pl = _plant_out(cf, taus, jnp.tile(jnp.asarray([1.0, 1.0, 0.0, 1.0]), (4, 1)))
+
+    def excess(c):  # c = (c_min, c_max) of every motor
+        robot = cf.robot.replace(c_min=jnp.full(4, c[0]), c_max=jnp.full(4, c[1]))
+        out = ro.observe(ctx._replace(robot=robot), cf.case, tr, lo, cn, cmd, pl, False)
+        return out["limit_excess"]
+
+    c0 = jnp.asarray([-2.0, 2.0])
+    value, jac = excess(c0), jax.jacfwd(excess)(c0)
+    assert float(value) > 0 and np.all(np.isfinite(np.asarray(jac)))
+    h = 1e-6
+    fd = [(excess(c0 + h * e) - excess(c0 - h * e)) / (2 * h) for e in jnp.eye(2)]
+    assert np.abs(fd).max() > 1e-3  # the excess is a share of c_max - c_min: it moves
+    np.testing.assert_allclose(np.asarray(jac), np.asarray(fd), rtol=1e-6)
+
+
 def test_stage_metrics_count_one_substep_of_slack_and_a_retightening_peak(case_file):
     """0.2 hid a one-substep slack in the re-tightening window (it reset on the step's own
     re-tightening) and never counted re-tightening peaks above tau_max."""

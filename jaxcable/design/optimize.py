@@ -62,7 +62,8 @@ class Outcome(NamedTuple):
         message: the status in words, with the final projected gradient's norm (ours: jaxopt
             drops SciPy's text).
         iterations: SciPy's iterations in this call (a resumed run's earlier ones not counted).
-        evaluations: SciPy's objective evaluations in this call.
+        evaluations: the distinct evaluations of ``value_and_grad`` in this call (SciPy
+            counts a point it asks for again once more).
     """
 
     last: Iterate
@@ -134,6 +135,16 @@ def minimize_bounded(
         on_iterate(last[0])
     if start >= maxiter:
         return Outcome(last[0], False, 1, f"stopped: the start is at maxiter = {maxiter}", 0, 0)
+    if not (np.isfinite(v0) and np.all(np.isfinite(g0))):  # SciPy would search along NaN
+        return Outcome(
+            last[0],
+            False,
+            2,
+            "stopped: the objective or its gradient is not finite at the start (value "
+            f"{v0:.6g}, gradient {np.round(g0 / scale, 6).tolist()})",
+            0,
+            count[0],
+        )
     if last[0].grad_norm < tol:
         return Outcome(
             last[0],
@@ -189,7 +200,7 @@ def minimize_bounded(
         status,
         f"{message}; projected gradient norm {last[0].grad_norm:.3g}",
         int(info.iter_num),
-        int(info.num_fun_eval),
+        count[0],  # distinct evaluations (SciPy's count repeats the cached ones)
     )
 
 

@@ -8,12 +8,15 @@ A coarse global look at the quantity that matters (the clean share) picks better
 
 * :func:`candidates`: the initial design and ``count`` points of the additive recurrence
   ``frac(s + k alpha)`` (Roberts' R-sequence, seeded shift; NumPy only:
-  :func:`jaxcable.studies.states.quasi_random`) mapped into the box ``[lower, upper]``.
+  :func:`jaxcable.studies.states.quasi_random`) mapped into the box ``[lower, upper]``; per
+  cable (one 3-dimensional sequence per cable's block) for the SPs of several cables.
 * :func:`run_screen`: each admissible candidate's training verdict
   (:func:`jaxcable.design.tune.verdicts`: designs x states as one batch of failure cases when
   the design sets safe poses only; one design after another otherwise), the table and the
   ranking.
-* :func:`rank_key` / :func:`ranking`: the clean share on the training states, ties broken by
+* :func:`rank_key` / :func:`ranking`: the clean share on the training states (less the
+  design's size cost where the objective is the clean-share surrogate with a size weight:
+  :func:`~jaxcable.design.tune.scored`, the same units as the objective), ties broken by
   the smaller recovery time p95 (no state reached: the worst), then by the earlier candidate
   (the initial design first). A candidate that cannot be rolled out (an SP outside the
   residual static workspace or the frame) ranks below every admissible one.
@@ -47,6 +50,7 @@ from jaxcable.design.tune import (
     TuneSpec,
     Verdict,
     admissible,
+    scored,
     sp_only,
     verdict_metrics,
     verdicts,
@@ -100,18 +104,35 @@ def repair_per_cable(spec: TuneSpec, xs, groups: dict[int, np.ndarray]):
 
 def candidates(space: DesignSpace, count: int, seed: int = 0) -> np.ndarray:
     r"""``(count + 1, n_vars)`` designs: row 0 the initial design, then ``count`` points of
-    the seeded R-sequence in the box (``lower + (upper - lower) u``, ``u`` in ``[0, 1)``)."""
-    u = quasi_random(int(count), len(space.variables), int(seed))
+    the seeded R-sequence in the box (``lower + (upper - lower) u``, ``u`` in ``[0, 1)``).
+
+    A design of the safe poses of several cables (:func:`sp_groups`) is judged per cable,
+    so each cable's block of ``u`` is the R-sequence of its own dimension (3 for x, y, z),
+    the same points for every cable: a cable's ``count`` SPs then cover its box as well as
+    a screen of that cable alone would. One R-sequence of all the variables covers each
+    3-dimensional projection less evenly (measured: the four-cable screen's best SP of
+    cable 3 was 4.3 points of held-out clean share below a brute force of the same size,
+    BENCHMARKS.md)."""
+    groups = sp_groups(space)
+    if len(groups) > 1:
+        u = np.empty((int(count), len(space.variables)))
+        for idx in groups.values():
+            u[:, idx] = quasi_random(int(count), len(idx), int(seed))
+    else:
+        u = quasi_random(int(count), len(space.variables), int(seed))
     return np.vstack([space.initial[None, :], space.lower + space.scale * u])
 
 
 def rank_key(metrics: dict | None) -> tuple[int, float, float]:
     r"""The sort key of a verdict summary (:func:`~jaxcable.design.tune.verdict_metrics`),
-    larger is better: ``(admissible, clean share, -p95)``; ``None``: not admissible."""
+    larger is better: ``(admissible, clean share, -p95)``; ``None``: not admissible. Where the
+    summary has a ``score`` (:func:`~jaxcable.design.tune.scored`: the clean share less the
+    design's size cost), the score stands for the clean share."""
     if metrics is None:
         return (0, -np.inf, -np.inf)
     p95 = float(metrics["recovery_time_p95_s"])
-    return (1, float(metrics["clean_share"]), -p95 if np.isfinite(p95) else -np.inf)
+    share = float(metrics.get("score", metrics["clean_share"]))
+    return (1, share, -p95 if np.isfinite(p95) else -np.inf)
 
 
 def ranking(table: list[dict | None]) -> list[int]:
@@ -283,7 +304,7 @@ def run_screen(spec: TuneSpec, progress: Callable[[str], None] | None = None) ->
     metrics: list[dict | None] = [None] * len(xs)
     if ok:
         for i, v in zip(ok, verdicts(spec, xs[ok], chunk_states=chunk), strict=True):
-            metrics[i] = verdict_metrics(v)
+            metrics[i] = scored(spec, verdict_metrics(v), xs[i])
     order = ranking(metrics)
     # None admissible (initial robot or strategy values that leave an SP unreachable): the
     # initial design starts alone, as without a screen.

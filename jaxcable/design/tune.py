@@ -73,6 +73,9 @@ __all__ = [
     "held_out_metrics",
     "verdicts",
     "verdict_metrics",
+    "size_of",
+    "scores_size",
+    "scored",
     "paired_verdict",
     "shared_states",
 ]
@@ -392,6 +395,34 @@ def verdict_metrics(v: Verdict) -> dict:
         "recovery_time_p95_s": p95,
         "torque_saturated_share": float(np.asarray(v.torque_saturated)[sim].mean()),
     }
+
+
+def size_of(spec: TuneSpec, x) -> float:
+    """The size cost of the design ``x`` (:func:`~jaxcable.design.objectives.size_cost` of
+    its robot at ``spec.size_torque``, ``spec.size_rho``)."""
+    settings = spec.training.settings_at(spec.planning, {})
+    robot = spec.space.apply(jnp.asarray(x), spec.training.robot, settings, spec.training.sp)[0]
+    return float(size_cost(robot, spec.size_torque, spec.size_rho))
+
+
+def scores_size(spec: TuneSpec) -> bool:
+    r"""Whether the verdict of a design is its clean share less its size cost: the objective
+    is the clean-share surrogate (``kind = "clean"``: the size cost is in its units, a share
+    per N m or per m) with a size weight, and the design sets robot floats."""
+    return (
+        spec.kind == "clean"
+        and (spec.size_torque > 0 or spec.size_rho > 0)
+        and any(v.name.startswith("robot.") for v in spec.space.variables)
+    )
+
+
+def scored(spec: TuneSpec, metrics: dict | None, x) -> dict | None:
+    r"""``metrics`` (:func:`verdict_metrics`) with ``size_cost`` and ``score = clean_share -
+    size_cost`` where :func:`scores_size` (the ranking then uses the score), else as given."""
+    if metrics is None or not scores_size(spec):
+        return metrics
+    size = size_of(spec, x)
+    return {**metrics, "size_cost": size, "score": metrics["clean_share"] - size}
 
 
 def held_out_metrics(ds) -> dict:

@@ -5,7 +5,8 @@ A variable is named by where it goes:
 * ``sp.<cable>.<x|y|z>``: a coordinate of the safe pose of a broken cable (1-based, as in
   files);
 * ``robot.<field>``: a robot float (``mass``, ``rho``, ``jm``, ``b``, ``c_min``, ``c_max``,
-  ``tau_min``, ``tau_max``), one value for every cable;
+  ``tau_min``, ``tau_max``, the motor no-load speed ``omega_0`` and power limit ``p_max``),
+  one value for every cable;
 * ``settings.<field>``: a float of the strategy (``kp_line``, ``kd_line``,
   ``connect_threshold``, ...).
 
@@ -27,7 +28,18 @@ from jaxcable.recovery.types import Settings
 __all__ = ["Variable", "DesignSpace", "ROBOT_FLOATS", "SETTINGS_FLOATS"]
 
 #: Robot floats a design variable can set (one value for every cable where per cable).
-ROBOT_FLOATS = ("mass", "rho", "jm", "b", "c_min", "c_max", "tau_min", "tau_max")
+ROBOT_FLOATS = (
+    "mass",
+    "rho",
+    "jm",
+    "b",
+    "c_min",
+    "c_max",
+    "tau_min",
+    "tau_max",
+    "omega_0",
+    "p_max",
+)
 #: Strategy floats a design variable can set.
 SETTINGS_FLOATS = (
     "connect_threshold",

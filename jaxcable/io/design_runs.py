@@ -57,6 +57,9 @@ from jaxcable.design.tune import (
     evaluate_states,
     objective,
     paired_verdict,
+    scored,
+    scores_size,
+    size_of,
     value_and_grad,
     verdict_metrics,
     verdicts,
@@ -199,8 +202,10 @@ def _screen(spec: TuneSpec, out: Path, state: str, say) -> dict:
         except (OSError, ValueError, KeyError):  # cut by a kill: screened again
             pass
     rec = run_screen(spec, progress=say)
-    good = [m for m in rec["metrics"] if m is not None]
-    if rec.get("per_cable"):
+    judged = sum(m is not None for m in rec["metrics"])
+    if rec.get("per_cable"):  # a candidate counts where one of its cables' SPs was judged
+        tabs = [tab["metrics"] for tab in rec["per_cable"].values()]
+        judged = sum(any(t[i] is not None for t in tabs) for i in range(len(tabs[0])))
         for c, tab in rec["per_cable"].items():
             best = tab["order"][0]
             say(
@@ -209,7 +214,7 @@ def _screen(spec: TuneSpec, out: Path, state: str, say) -> dict:
                 f"initial SP {_share(tab['metrics'][0])}"
             )
     say(
-        f"{spec.name}: screen done in {rec['seconds']:.1f} s: {len(good)} designs judged, "
+        f"{spec.name}: screen done in {rec['seconds']:.1f} s: {judged} designs judged, "
         f"best training clean share {_share(rec['metrics'][rec['order'][0]])} (candidate "
         f"{rec['order'][0]}; the initial design: {_share(rec['metrics'][0])}); refining "
         f"candidates {rec['starts']}"
@@ -219,7 +224,14 @@ def _screen(spec: TuneSpec, out: Path, state: str, say) -> dict:
 
 
 def _share(m: dict | None) -> str:
-    return "not admissible" if m is None else f"{100 * m['clean_share']:.1f} %"
+    if m is None:
+        return "not admissible"
+    if "score" in m:  # the clean share less the size cost (design.tune.scored)
+        return (
+            f"{100 * m['clean_share']:.1f} % less size {100 * m['size_cost']:.1f} = score "
+            f"{100 * m['score']:.1f}"
+        )
+    return f"{100 * m['clean_share']:.1f} %"
 
 
 def _refine(
@@ -291,16 +303,24 @@ def _refine(
     return {"rows": mine, "optimizer": info}
 
 
-def _better(a: Verdict, b: Verdict, mask: np.ndarray) -> bool:
+def _better(a: Verdict, b: Verdict, mask: np.ndarray, gain: float = 0.0) -> bool:
     """Whether ``a`` recovers more of the states ``mask`` cleanly than ``b``, by Newcombe's
-    paired 95 % interval of the difference (its lower end above 0)."""
+    paired 95 % interval of the difference (its lower end above 0); ``gain``: what ``a`` saves
+    in size cost over ``b`` (exact: a function of the design), added to the difference."""
     sim = np.asarray(a.simulated, bool) & np.asarray(b.simulated, bool) & mask
     if not sim.any():
         return False
-    return stats.paired_difference(np.asarray(a.clean), np.asarray(b.clean), mask=sim).lo > 0
+    d = stats.paired_difference(np.asarray(a.clean), np.asarray(b.clean), mask=sim)
+    return d.lo + gain > 0
 
 
-def choose(spec: TuneSpec, v_ref: dict[int, Verdict], v_start: list[Verdict]) -> dict:
+def choose(
+    spec: TuneSpec,
+    v_ref: dict[int, Verdict],
+    v_start: list[Verdict],
+    x_ref: dict | None = None,
+    x_start: list | None = None,
+) -> dict:
     r"""The final design from the refined designs (``v_ref``: start -> its training verdict;
     admissible ones only) and the screened starts (``v_start``), by the training verdict.
 
@@ -315,8 +335,16 @@ def choose(spec: TuneSpec, v_ref: dict[int, Verdict], v_start: list[Verdict]) ->
     Returns ``{"replaces": [per start: bool, or {cable: bool}], "start", "design",
     "picks"}``: one design (``picks`` None; ``design`` ``"refined"`` or ``"screened"``), or
     per cable (``design`` ``"composed"``, ``picks``: ``{cable: (pool index, label)}``, the
-    pool being the admissible refined designs in start order, then the starts)."""
+    pool being the admissible refined designs in start order, then the starts).
+
+    Where the verdict counts the size cost (:func:`~jaxcable.design.tune.scores_size`; the
+    designs ``x_ref``, ``x_start`` given), the score (clean share less size cost) stands for
+    the clean share: a refined design replaces its start where the interval's lower end plus
+    the size it saves is above 0, and the starts are ranked by score."""
     cables = cable_variables(spec)
+    sized = scores_size(spec) and x_ref is not None and x_start is not None
+    size_ref = {k: size_of(spec, x) for k, x in x_ref.items()} if sized else {}
+    size_start = [size_of(spec, x) for x in x_start] if sized else [0.0] * len(v_start)
     broken = np.asarray(spec.training.states.broken)
     groups = {b: broken == b for b in cables} or {None: np.ones(broken.shape, bool)}
     ref_keys = sorted(v_ref)
@@ -326,16 +354,19 @@ def choose(spec: TuneSpec, v_ref: dict[int, Verdict], v_start: list[Verdict]) ->
     for g, mask in groups.items():
         options = []  # (pool index, label, verdict) of each start as decided
         for k, vs in enumerate(v_start):
-            if k in v_ref and _better(v_ref[k], vs, mask):
-                options.append((ref_keys.index(k), f"refined {k}", v_ref[k]))
+            gain = size_start[k] - size_ref.get(k, size_start[k])
+            if k in v_ref and _better(v_ref[k], vs, mask, gain):
+                options.append((ref_keys.index(k), f"refined {k}", v_ref[k], size_ref.get(k)))
                 replaces[g][k] = True
             else:
-                options.append((n_ref + k, f"screened {k}", vs))
-        table = [
-            verdict_metrics(v._replace(simulated=np.asarray(v.simulated, bool) & mask))
-            for _, _, v in options
-        ]
-        i, label, _ = options[ranking(table)[0]]
+                options.append((n_ref + k, f"screened {k}", vs, size_start[k]))
+        table = []
+        for _, _, v, size in options:
+            m = verdict_metrics(v._replace(simulated=np.asarray(v.simulated, bool) & mask))
+            if sized:
+                m = {**m, "size_cost": size, "score": m["clean_share"] - size}
+            table.append(m)
+        i, label, _, _ = options[ranking(table)[0]]
         picks[g] = (i, label)
     if not cables:
         design, k = picks[None][1].split()
@@ -387,10 +418,10 @@ def run_tune(
         v_start = vs[len(ok) :]
         metrics: list[dict | None] = [None] * len(finals)
         for k, v in v_ref.items():
-            metrics[k] = verdict_metrics(v)
+            metrics[k] = scored(spec, verdict_metrics(v), finals[k])
         for k, r in enumerate(runs):
             r["training"], r["reason"] = metrics[k], reasons[k]
-        choice = choose(spec, v_ref, v_start)
+        choice = choose(spec, v_ref, v_start, {k: finals[k] for k in ok}, xs)
         composed = None
         for k, r in enumerate(runs):
             r["replaces_start"] = choice["replaces"][k]
@@ -431,6 +462,11 @@ def run_tune(
         "final": verdict_metrics(v1),
         "paired": paired_verdict(v0, v1),
     }
+    if scores_size(spec):  # the verdict is the clean share less the size cost: both
+        held["size_cost"] = {"initial": size_of(spec, x0), "final": size_of(spec, x_final)}
+        held["score"] = {
+            k: held[k]["clean_share"] - held["size_cost"][k] for k in ("initial", "final")
+        }
     if cable_variables(spec):  # the paired verdict of each cable on its own states
         broken = np.asarray(spec.held_out.states.broken)
         held["per_cable"] = {

@@ -655,9 +655,14 @@ def observe(
         # of the limit's range): > 0 exactly where one of them is met.
         "limit_excess": jnp.maximum(
             jnp.maximum(
+                # Divided inside the where: -inf / c_rng would give a NaN derivative w.r.t.
+                # the torque limits (inf * 0 in the JVPs of the division and of the max).
                 rmax(
-                    jnp.where(motor, (jnp.maximum(cmd.beyond, cmd.beyond_speed) - tol_c), -jnp.inf)
-                    / c_rng
+                    jnp.where(
+                        motor,
+                        (jnp.maximum(cmd.beyond, cmd.beyond_speed) - tol_c) / c_rng,
+                        -jnp.inf,
+                    )
                 ),
                 (cmd.shortfall - rmax(tol_t)) / rmax(t_rng),
             ),
