@@ -342,7 +342,8 @@ def _parser() -> argparse.ArgumentParser:
         "--var",
         default=None,
         help="sweeps: a_max (Fig. 5, default), a_min (Fig. 6), both, or a derivative "
-        "(d_a_max_d_rho, ...); studies: summary (default), clean or recovery_time",
+        "(d_a_max_d_rho, ...); studies: summary (default), clean, recovery_time or "
+        "survivability (the clean share per broken cable)",
     )
     pl.add_argument(
         "--sel",
@@ -410,6 +411,14 @@ def _parser() -> argparse.ArgumentParser:
         metavar="STORE",
         help="a finished store of sweeps/failure_study.toml for the failure-study block "
         "(default: compute it, a few minutes; '' to skip the block)",
+    )
+    fg.add_argument(
+        "--survivability",
+        default=None,
+        metavar="STORE",
+        help="a store of sweeps/cube8_single.toml for the survivability table of "
+        "docs/recovery.md and its plot (computed there if absent, ~17 min on 2 cores; "
+        "resumed if partial; default: skip them)",
     )
     _add_progress(fg)
 
@@ -643,6 +652,17 @@ def _report(out, rep, items: str, rate: str) -> None:
     )
 
 
+def _survivability(out) -> None:
+    """Print the study's clean share per broken cable (the robot's survivability)."""
+    from jaxcable.io.store import open_result
+    from jaxcable.report.comparison import survivability, survivability_markdown
+    from jaxcable.studies.engine import FORMAT as STUDY_FORMAT
+
+    with open_result(out, STUDY_FORMAT, "study") as ds:
+        table = survivability_markdown(survivability(ds))
+    print(f"{out}: by broken cable (95 % Wilson intervals)\n{table}", end="")
+
+
 def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     import jax
 
@@ -688,6 +708,8 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         shard=shard,
     )
     _report(args.out, rep, "rollouts", "rollouts/s")
+    if shard is None and len(spec.states.cables) > 1:
+        _survivability(args.out)
     if keep and shard is None:
         keep_trajectories(spec, args.out, keep, args.decimate)
         print(
@@ -943,7 +965,13 @@ def _figures(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             print(msg, file=sys.stderr, flush=True)
 
     blocks = make_figures(
-        sweeps, args.out_dir, work=args.work, readme=readme, log=log, study_store=args.study
+        sweeps,
+        args.out_dir,
+        work=args.work,
+        readme=readme,
+        log=log,
+        study_store=args.study,
+        survivability_store=args.survivability,
     )
     for block in blocks:
         print(block)

@@ -16,6 +16,7 @@ SWEEPS = ROOT / "sweeps"
 FIG5 = str(SWEEPS / "fig5_fig6.toml")
 CASE = str(SWEEPS / "paper_case.toml")
 STUDY = str(SWEEPS / "failure_study_small.toml")
+CUBE8 = str(SWEEPS / "cube8_single.toml")
 ROBOT = SWEEPS / "robots" / "paper.toml"
 
 
@@ -332,6 +333,16 @@ CASES = {
     "study: broken cable out of range": (
         ["study", STUDY, "--out", "s.zarr", "--set", "states.broken=[5]"],
         ["--set states.broken", "1..4"],
+        {},
+    ),
+    "study: 8 cables, no residual workspace at the SP height": (
+        ["study", CUBE8, "--out", "s.zarr", "--set", "safe_pose.height=5.0"],
+        ["--set safe_pose.height=5.0", "no point at the height", "choose another height"],
+        {},
+    ),
+    "study: 8 cables, an SP outside a residual workspace": (
+        ["study", CUBE8, "--out", "s.zarr", "--set", "safe_pose.height=1.99"],
+        ["--set safe_pose.height", "not in the residual static workspace with cable 1 broken"],
         {},
     ),
     "study: unknown planning variant": (

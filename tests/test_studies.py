@@ -202,6 +202,45 @@ def test_study_plots(small):
     assert len(plot_dataset(ds, "recovery_time").axes) == 13
 
 
+def test_survivability_by_broken_cable(small):
+    """The clean share per broken cable: every simulated state in the row of its cable, the
+    rows adding up to the study's totals, the shares and intervals in the table and the plot."""
+    from jaxcable.io.store import decode_planning
+    from jaxcable.report.comparison import (
+        study_summary,
+        survivability,
+        survivability_markdown,
+    )
+    from jaxcable.report.plots import plot_dataset
+    from jaxcable.stats import format_share
+
+    _, ds = small
+    ds = decode_planning(ds)
+    surv = survivability(ds)
+    total = study_summary(ds)
+    sim = np.asarray(ds.simulated.isel(planning=0), bool)
+    assert list(surv["variants"]) == ["actuator", "no_actuator", "iterative"]
+    for name, rows in surv["variants"].items():
+        assert list(rows) == [1, 2, 3, 4]
+        assert sum(r["states"] for r in rows.values()) == total["states"] == sim.sum()
+        assert sum(r["clean"] for r in rows.values()) == total["variants"][name]["clean"]
+        assert sum(r["reached"] for r in rows.values()) == total["variants"][name]["reached"]
+    # The variants differ on some cable (test_variants_differ_where_the_paper_says), so a
+    # table that ignored the variant would fail here.
+    cleans = {n: [r["clean"] for r in rows.values()] for n, rows in surv["variants"].items()}
+    assert len({tuple(c) for c in cleans.values()}) > 1, cleans
+    table = survivability_markdown(surv).splitlines()
+    assert len(table) == 2 + 4
+    row3 = surv["variants"]["actuator"][3]
+    assert table[2 + 2].startswith(
+        f"| 3 | {row3['states']} | {format_share(row3['clean'], row3['states'])} |"
+    )
+    fig = plot_dataset(ds, "survivability")
+    bars = [b.get_height() for b in fig.axes[0].patches]
+    want = [100 * r["clean"] / r["states"] for n in cleans for r in surv["variants"][n].values()]
+    np.testing.assert_allclose(bars, want)
+
+
 # A killed study resuming to an identical store: tests/test_runs.py (a --shard process killed
 # with SIGKILL and rerun gives the plain run's store; a Dask worker killed mid-chunk) and
 # tests/test_interrupts.py (a study interrupted by Ctrl-C). (A separate CLI kill-and-resume

@@ -33,7 +33,6 @@ input away from active-set changes (where it has a kink and the gradient is one-
 
 from __future__ import annotations
 
-import functools
 import itertools
 from collections.abc import Sequence
 
@@ -329,12 +328,9 @@ def limits_zonotope(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Arra
     dtype = u.dtype
     ii, jj = _pairs(k)
     normals = cross3(u[ii], u[jj])  # (P, 3), P = k (k - 1) / 2
-    normals = jnp.concatenate([normals, -normals])  # both sides of every slab
-    sigma = dot3(normals[:, None, :], u[None, :, :])  # (2P, k)
-    spans = reduce_last(jnp.maximum, jnp.abs(sigma[: len(ii)]).reshape(-1))
-    spans = spans > 1e3 * float(jnp.finfo(dtype).eps)
-    sig_p = jnp.maximum(sigma, 0.0)
-    sig_m = jnp.maximum(-sigma, 0.0)
+    sigma = dot3(normals[:, None, :], u[None, :, :])  # (P, k)
+    abs_sigma = jnp.abs(sigma)
+    spans = reduce_last(jnp.maximum, abs_sigma.reshape(-1)) > 1e3 * float(jnp.finfo(dtype).eps)
     np0 = -p.mass * dot3(normals, p.gravity)  # n . p(a) = np0 + np1 a,  p(a) = m (a d - g)
     np1 = p.mass * dot3(normals, p.d)
 
@@ -344,15 +340,19 @@ def limits_zonotope(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Arra
         lo0, hi0 = p.tau_min[None, :], p.tau_max[None, :]
         lo1 = hi1 = jnp.zeros_like(lo0)
 
-    # Upper support of the box along each normal: sum_l max(sigma lo_l, sigma hi_l).
-    def support(c_hi, c_lo):
-        terms = [
-            sig_p[None, :, l] * c_hi[:, l, None] - sig_m[None, :, l] * c_lo[:, l, None]
-            for l in range(k)
-        ]
-        return functools.reduce(jnp.add, terms)  # (G, 2P)
+    # Both sides of the slab normal to n: with the box's centre c_l = (lo_l + hi_l) / 2 and
+    # half-width h_l = (hi_l - lo_l) / 2, sum_l max(sigma lo, sigma hi) - n . p = H + M and
+    # n . p - sum_l min(sigma lo, sigma hi) = H - M, where H = sum_l |sigma_l| h_l and
+    # M = sum_l sigma_l c_l - n . p: one product per normal and cable for both sides (the
+    # sums as (G, k) x (k, P) products: 2x faster under vmap than one row per side).
+    def per_normal(x, s):
+        return jnp.einsum("gl,pl->gp", x, s)
 
-    c0 = [(support(hi0, lo0) - np0[None, :]).reshape(-1), (hi0 - lo0).reshape(-1)]
-    c1 = [(support(hi1, lo1) - np1[None, :]).reshape(-1), (hi1 - lo1).reshape(-1)]
+    h0, h1 = 0.5 * (hi0 - lo0), 0.5 * (hi1 - lo1)
+    big_h0, big_h1 = per_normal(h0, abs_sigma), per_normal(h1, abs_sigma)
+    big_m0 = per_normal(0.5 * (hi0 + lo0), sigma) - np0[None, :]
+    big_m1 = per_normal(0.5 * (hi1 + lo1), sigma) - np1[None, :]
+    c0 = [(big_h0 + big_m0).reshape(-1), (big_h0 - big_m0).reshape(-1), (hi0 - lo0).reshape(-1)]
+    c1 = [(big_h1 + big_m1).reshape(-1), (big_h1 - big_m1).reshape(-1), (hi1 - lo1).reshape(-1)]
     lower, upper, ok = interval_from_rows(c0, c1)
     return _finish(lower, upper, ok & spans & p.valid)

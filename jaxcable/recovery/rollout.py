@@ -396,7 +396,8 @@ def _vm(f):
 
 def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineStep:
     r"""Stage 2 (the batch, batch axis last): the line's step for every sample (one limit
-    evaluation each), and planning only for the samples whose event fired
+    evaluation each; with more than 4 live cables, for the samples on the line only), and planning
+    only for the samples whose event fired
     (:func:`jaxcable.batching.masked_map`): the connecting path ended (plan from the measured
     velocity, then advance the new line) or the end effector stopped off the SP (plan from
     rest at the stop). At most one plan per sample and step. Planning in two passes: the
@@ -404,14 +405,36 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
     admissible (where it is, it is what the search returns)."""
     robot, settings, t, block = ctx.robot, ctx.settings, ctx.t, ctx.block
     kwargs = _line_kwargs(settings)
+    dtype = robot.anchors.dtype
 
-    def advance(case, line, s: Sensed):
-        lim = _limits_fn(robot, case.broken, settings)
-        step = line_advance(line, s.r_est, s.v_est, t, case.sp, lim, **kwargs)
-        need = s.end_connect | ((s.phase == Phase.LINE) & step.replan)
-        return step, need
+    def advance_with(limits_of):
+        def advance(case, line, s: Sensed):
+            step = line_advance(line, s.r_est, s.v_est, t, case.sp, limits_of(case), **kwargs)
+            need = s.end_connect | ((s.phase == Phase.LINE) & step.replan)
+            return step, need
 
-    adv, need = _vm(advance)(cases, carry.line, sensed)
+        return advance
+
+    def no_limits(case):  # off the line: the step's result is never used (``transition``)
+        nan = jnp.full((), jnp.nan, dtype)
+        return lambda r, d, v: (nan, nan)
+
+    with_limits = advance_with(lambda case: _limits_fn(robot, case.broken, settings))
+    args = (cases, carry.line, sensed)
+    if robot.n_cables <= 5:
+        # Three or four live cables: the limits are the closed forms of ``limits_three`` and
+        # ``limits_four``, cheaper for every sample than the gather and scatter of a masked
+        # pass (and than its compile time).
+        adv, need = _vm(with_limits)(*args)
+    else:
+        # The limits (the zonotope method) only for the samples on the line (nominal,
+        # connecting and hold samples take the line's step without them, and nothing reads
+        # it): one limit evaluation per sample on the line and step, none elsewhere.
+        on_line = sensed.phase == Phase.LINE
+        idle = _vm(advance_with(no_limits))(*args)
+        adv, need = masked_map(
+            with_limits, on_line, args, idle, min(8 * block, on_line.shape[0]), axis=BATCH
+        )
 
     def plan_with(planner):
         def plan(case, s: Sensed):

@@ -13,8 +13,17 @@ import textwrap
 import numpy as np
 
 from jaxcable.chunks import decode_attr
+from jaxcable.errors import PlotError
 
-__all__ = ["map_summary", "margin_summary", "lines_summary", "comparison_markdown", "MARGINS"]
+__all__ = [
+    "map_summary",
+    "margin_summary",
+    "lines_summary",
+    "comparison_markdown",
+    "MARGINS",
+    "survivability",
+    "survivability_markdown",
+]
 
 #: Margins [m] by which the frame is grown when looking for the paper's 35 m/s^2.
 MARGINS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)
@@ -73,13 +82,20 @@ def margin_summary(ds, margins=MARGINS) -> dict:
     return {"margins": list(margins), "max_a_max": rows}
 
 
+def line_envelope(ds):
+    r"""The off-line envelope of a lines sweep (paper Fig. 7): at every distance the minimum
+    over the lines of the maxima and the maximum of the minima (lines infeasible there are
+    skipped). Returns ``(env_max, env_min)`` DataArrays without the ``direction`` dimension."""
+    if "direction" not in ds.dims or "distance" not in ds.dims:
+        raise PlotError(f"an envelope needs direction and distance dimensions: {list(ds.dims)}")
+    return ds["a_max"].min("direction", skipna=True), ds["a_min"].max("direction", skipna=True)
+
+
 def lines_summary(ds) -> dict:
     r"""Per variant: the largest ``a_max`` on the lines, and the largest gaps between the
     on-line limits and the off-line envelope (upper: a line's maximum above the envelope's
     minimum of maxima; lower: the envelope's maximum of minima above a line's minimum), with
     the signed distance where each occurs."""
-    from jaxcable.report.plots import line_envelope
-
     env_max, env_min = line_envelope(ds)
     out = {}
     s = ds["distance"].values
@@ -617,3 +633,59 @@ def headline_markdown(summary: dict) -> str:
         f"difference of {100 * p['diff']:+.1f} points [{100 * p['lo']:+.1f}, "
         f"{100 * p['hi']:+.1f}] on {n:,} failure states\n"
     )
+
+
+def survivability(ds) -> dict:
+    r"""A robot's survivability from a failure study: per planning variant and per broken
+    cable (1-based, as in the study's ``broken`` coordinate), the simulated states, the clean
+    recoveries and the states that reached the SP, and the recovery time p50 / p95 of the
+    states that reached it (issue 17's table; shares with Wilson intervals in
+    :func:`survivability_markdown`). States outside the nominal workspace (not simulated) are
+    left out."""
+    names = [str(p) for p in ds["planning"].values]
+    sim = np.asarray(ds.simulated.isel(planning=0).values, bool)
+    broken = np.asarray(ds.broken.values)
+    out = {"study": str(ds.attrs.get("study_name", "study")), "variants": {}}
+    for name in names:
+        part = ds.sel(planning=name)
+        clean = np.asarray(part.clean.values, bool)
+        reached = np.asarray(part.reached_sp.values, bool)
+        t = np.asarray(part.recovery_time_s.values, float)
+        rows = {}
+        for c in sorted({int(b) for b in broken[sim]}):
+            m = sim & (broken == c)
+            rows[c] = {
+                "states": int(m.sum()),
+                "clean": int(clean[m].sum()),
+                "reached": int(reached[m].sum()),
+                "p50": _q(t[m & reached], 0.5),
+                "p95": _q(t[m & reached], 0.95),
+            }
+        out["variants"][name] = rows
+    return out
+
+
+def survivability_markdown(summary: dict) -> str:
+    r"""The survivability table of :func:`survivability` (Markdown): one row per broken
+    cable, per planning variant the clean share and the share that reached the SP with 95 %
+    Wilson intervals, and the recovery time p95."""
+    from jaxcable.report.stats import format_share
+
+    names = list(summary["variants"])
+    head = "| broken cable | states |" + "".join(
+        f" clean (`{n}`) | SP reached (`{n}`) | p95 [s] (`{n}`) |" for n in names
+    )
+    sep = "|---|---|" + "---|---|---|" * len(names)
+    first = summary["variants"][names[0]]
+    lines = [head, sep]
+    for c in first:
+        row = f"| {c} | {first[c]['states']:,} |"
+        for n in names:
+            v = summary["variants"][n][c]
+            p95 = "n/a" if v["p95"] is None else f"{v['p95']:.2f}"
+            row += (
+                f" {format_share(v['clean'], v['states'])} |"
+                f" {format_share(v['reached'], v['states'])} | {p95} |"
+            )
+        lines.append(row)
+    return "\n".join(lines) + "\n"

@@ -12,6 +12,7 @@ import numpy as np
 
 from jaxcable.chunks import decode_attr
 from jaxcable.errors import PlotError
+from jaxcable.report.comparison import line_envelope
 
 __all__ = [
     "select",
@@ -22,6 +23,7 @@ __all__ = [
     "dataset_kind",
     "plot_rollout",
     "plot_study_summary",
+    "plot_survivability",
     "plot_study_maps",
     "plot_tornado",
     "PLOT_VARS",
@@ -162,15 +164,6 @@ def plot_maps(ds, var: str = "a_max", *, sel: dict | None = None, fig=None):
     return fig
 
 
-def line_envelope(ds):
-    r"""The off-line envelope of a lines sweep (paper Fig. 7): at every distance the minimum
-    over the lines of the maxima and the maximum of the minima (lines infeasible there are
-    skipped). Returns ``(env_max, env_min)`` DataArrays without the ``direction`` dimension."""
-    if "direction" not in ds.dims or "distance" not in ds.dims:
-        raise PlotError(f"an envelope needs direction and distance dimensions: {list(ds.dims)}")
-    return ds["a_max"].min("direction", skipna=True), ds["a_min"].max("direction", skipna=True)
-
-
 def plot_lines(ds, *, sel: dict | None = None, fig=None):
     r"""Fig. 7 style: limits against the signed distance along each line, maxima red, minima
     blue, the off-line envelope black; one panel per ``actuator`` variant, shared y scale."""
@@ -214,7 +207,7 @@ def plot_lines(ds, *, sel: dict | None = None, fig=None):
 #: What ``var`` may be for each kind of dataset (:func:`plot_dataset`).
 PLOT_VARS = {
     "sweep": ("a_max", "a_min", "both"),
-    "study": ("summary", "clean", "recovery_time"),
+    "study": ("summary", "clean", "recovery_time", "survivability"),
     "rollout": ("panels",),
 }
 
@@ -245,6 +238,8 @@ def plot_dataset(ds, var: str | None = None, *, sel: dict | None = None, fig=Non
     if kind == "study":
         if var == "summary":
             return plot_study_summary(ds, sel=sel, fig=fig)
+        if var == "survivability":
+            return plot_survivability(ds, sel=sel, fig=fig)
         return plot_study_maps(ds, var, sel=sel, fig=fig)
     if ds.attrs.get("direction_rule") == "line":
         return plot_lines(ds, sel=sel, fig=fig)
@@ -552,6 +547,47 @@ def plot_study_summary(ds, *, sel: dict | None = None, fig=None):
     ax.set_title("recovery time (states whose strategy reached the SP)", fontsize=9)
     plot_phase_breakdown(ds, names, ax=axes[0, 2])
     fig.suptitle(f"{ds.attrs.get('study_name', 'study')}: failure study", fontsize=10)
+    return fig
+
+
+def plot_survivability(ds, *, sel: dict | None = None, fig=None):
+    r"""Which failures a robot survives: per broken cable, the share of the failure states
+    recovered cleanly (bars, per planning variant) with its 95 % Wilson interval (error bars),
+    and the share that reached the SP (dots); :func:`jaxcable.report.comparison.survivability`
+    gives the numbers."""
+    from jaxcable.report.comparison import survivability
+    from jaxcable.stats import wilson_interval
+
+    summary = survivability(select(ds, sel, keep=("planning", "state", "axis")))
+    names = list(summary["variants"])
+    cables = list(summary["variants"][names[0]])
+    fig, axes = _new_figure(fig, 1)
+    ax = axes[0, 0]
+    x = np.arange(len(cables))
+    width = 0.8 / len(names)
+    for i, name in enumerate(names):
+        rows = summary["variants"][name]
+        k = np.array([rows[c]["clean"] for c in cables])
+        n = np.array([max(rows[c]["states"], 1) for c in cables])
+        lo, hi = np.array([wilson_interval(int(a), int(b)) for a, b in zip(k, n, strict=True)]).T
+        share = 100 * k / n
+        pos = x + (i - (len(names) - 1) / 2) * width
+        bars = ax.bar(pos, share, width, label=f"clean ({name})")
+        ax.errorbar(pos, share, yerr=[share - 100 * lo, 100 * hi - share], fmt="none", ecolor="k")
+        ax.bar_label(bars, fmt="%.0f", fontsize=7, label_type="center")
+        reached = 100 * np.array([rows[c]["reached"] for c in cables]) / n
+        ax.plot(pos, reached, "k.", label="SP reached" if i == 0 else None)
+    states = sum(summary["variants"][names[0]][c]["states"] for c in cables)
+    ax.set_xticks(x, [str(c) for c in cables])
+    ax.set_xlabel("broken cable")
+    ax.set_ylabel("share of the failure states [%]")
+    ax.set_ylim(0, 105)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title(
+        f"{summary['study']}: survivability by broken cable ({states:,} states, 95 % Wilson)",
+        fontsize=9,
+    )
     return fig
 
 
