@@ -405,7 +405,6 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
     admissible (where it is, it is what the search returns)."""
     robot, settings, t, block = ctx.robot, ctx.settings, ctx.t, ctx.block
     kwargs = _line_kwargs(settings)
-    dtype = robot.anchors.dtype
 
     def advance_with(limits_of):
         def advance(case, line, s: Sensed):
@@ -416,7 +415,7 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
         return advance
 
     def no_limits(case):  # off the line: the step's result is never used (``transition``)
-        nan = jnp.full((), jnp.nan, dtype)
+        nan = jnp.full((), jnp.nan, robot.anchors.dtype)
         return lambda r, d, v: (nan, nan)
 
     with_limits = advance_with(lambda case: _limits_fn(robot, case.broken, settings))

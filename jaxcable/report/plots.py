@@ -12,7 +12,7 @@ import numpy as np
 
 from jaxcable.chunks import decode_attr
 from jaxcable.errors import PlotError
-from jaxcable.report.comparison import line_envelope
+from jaxcable.report.comparison import line_envelope, survivability
 
 __all__ = [
     "select",
@@ -553,9 +553,8 @@ def plot_study_summary(ds, *, sel: dict | None = None, fig=None):
 def plot_survivability(ds, *, sel: dict | None = None, fig=None):
     r"""Which failures a robot survives: per broken cable, the share of the failure states
     recovered cleanly (bars, per planning variant) with its 95 % Wilson interval (error bars),
-    and the share that reached the SP (dots); :func:`jaxcable.report.comparison.survivability`
+    and the share that reached the SP (dots); :func:`~jaxcable.report.comparison.survivability`
     gives the numbers."""
-    from jaxcable.report.comparison import survivability
     from jaxcable.stats import wilson_interval
 
     summary = survivability(select(ds, sel, keep=("planning", "state", "axis")))
