@@ -420,6 +420,14 @@ def _parser() -> argparse.ArgumentParser:
         "docs/recovery.md and its plot (computed there if absent, ~17 min on 2 cores; "
         "resumed if partial; default: skip them)",
     )
+    fg.add_argument(
+        "--survivability-double",
+        default=None,
+        metavar="STORE",
+        help="a store of sweeps/cube8_double.toml (every pair of cables broken) for the "
+        "double-failure table of docs/recovery.md and its plot (computed there if absent; "
+        "resumed if partial; default: skip them)",
+    )
     _add_progress(fg)
 
     sub.add_parser(
@@ -659,8 +667,9 @@ def _survivability(out) -> None:
     from jaxcable.studies.engine import FORMAT as STUDY_FORMAT
 
     with open_result(out, STUDY_FORMAT, "study") as ds:
+        what = "broken set" if "broken2" in ds.coords else "broken cable"
         table = survivability_markdown(survivability(ds))
-    print(f"{out}: by broken cable (95 % Wilson intervals)\n{table}", end="")
+    print(f"{out}: by {what} (95 % Wilson intervals)\n{table}", end="")
 
 
 def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -972,6 +981,7 @@ def _figures(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         log=log,
         study_store=args.study,
         survivability_store=args.survivability,
+        survivability_double_store=args.survivability_double,
     )
     for block in blocks:
         print(block)

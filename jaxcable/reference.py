@@ -46,13 +46,15 @@ def torque_bounds_np(c_min, c_max, omega_0, p_max, omega) -> tuple[np.ndarray, n
     return lo.reshape(shape), hi.reshape(shape)
 
 
-def lp_data(
-    robot: CableRobot, r, d, v, broken: int | None, actuator: bool
-) -> tuple[np.ndarray, ...]:
-    r"""Dense LP data ``(A_eq, b_eq, A_ub, b_ub, lb, ub)`` for one sample, in NumPy."""
+def lp_data(robot: CableRobot, r, d, v, broken, actuator: bool) -> tuple[np.ndarray, ...]:
+    r"""Dense LP data ``(A_eq, b_eq, A_ub, b_ub, lb, ub)`` for one sample, in NumPy; ``broken``
+    None, a 0-based index or a boolean mask ``(m,)`` of the broken cables (dropped)."""
     anchors = np.asarray(robot.anchors, float)
     m = anchors.shape[0]
-    live = [i for i in range(m) if i != broken]
+    if broken is not None and np.ndim(broken) == 1:
+        live = [i for i in range(m) if not bool(np.asarray(broken)[i])]
+    else:
+        live = [i for i in range(m) if i != broken]
     r, d, v = (np.asarray(x, float) for x in (r, d, v))
     d = d / np.linalg.norm(d)
     vec = anchors[live] - r
@@ -94,7 +96,7 @@ def lp_data(
 
 
 def limits_linprog(
-    robot: CableRobot, r, d, v, broken: int | None = None, actuator: bool = True
+    robot: CableRobot, r, d, v, broken=None, actuator: bool = True
 ) -> tuple[float, float, bool]:
     r"""``(a_min, a_max, feasible)`` by ``scipy.optimize.linprog(method="highs")``."""
     from scipy.optimize import linprog

@@ -345,6 +345,16 @@ CASES = {
         ["--set safe_pose.height", "not in the residual static workspace with cable 1 broken"],
         {},
     ),
+    "study: two broken cables of a 4-cable robot": (
+        ["study", STUDY, "--out", "s.zarr", "--set", "states.broken=[[1, 2]]"],
+        ["--set states.broken", "4 cables with two broken leave 2 live", "5 or more cables"],
+        {},
+    ),
+    "study: a pair of one cable": (
+        ["study", CUBE8, "--out", "s.zarr", "--set", "states.broken=[[3, 3]]"],
+        ["--set states.broken", "pairs of two different cables"],
+        {},
+    ),
     "study: unknown planning variant": (
         ["study", STUDY, "--out", "s.zarr", "--set", 'planning.variants=["previous"]'],
         ["--set planning.variants", "previous"],

@@ -40,7 +40,13 @@ def random_cases(box, n, rng, moving):
 def compare(robot, r, d, v, broken, actuator, method="exact"):
     lim = jc.accel_limits(robot, r, d, v, broken=broken, actuator=actuator, method=method)
     ours = [np.asarray(x) for x in lim]
-    ref = np.array([limits_linprog(robot, *x, broken, actuator) for x in zip(r, d, v, strict=True)])
+    per_sample = np.ndim(broken) == 2  # a mask of the broken cables per sample
+    ref = np.array(
+        [
+            limits_linprog(robot, *x, broken[i] if per_sample else broken, actuator)
+            for i, x in enumerate(zip(r, d, v, strict=True))
+        ]
+    )
     feas = ref[:, 2].astype(bool)
     np.testing.assert_array_equal(ours[2], feas, err_msg="feasibility differs from HiGHS")
     for k in (0, 1):
@@ -73,6 +79,59 @@ def test_limits_match_highs(layout, actuator, moving):
     feasible = np.concatenate(feasible)
     # The random set must exercise both outcomes.
     assert 0.05 < feasible.mean() < 0.95, feasible.mean()
+
+
+#: Several broken cables, as masks (issue 17): a random set of ``k`` per sample.
+MASKED = {"hex6-2broken": (hexagon_robot, "hex6", 2), "cube8-2broken": (cube_robot, "cube8", 2)}
+
+
+def random_masks(m, k, n, rng):
+    """``(n, m)`` boolean masks with ``k`` broken cables each (a random set per sample)."""
+    out = np.zeros((n, m), bool)
+    for row in out:
+        row[rng.choice(m, k, replace=False)] = True
+    return out
+
+
+@pytest.mark.parametrize("moving", [False, True], ids=["v0", "v"])
+@pytest.mark.parametrize("actuator", [False, True], ids=["no-actuator", "actuator"])
+@pytest.mark.parametrize("layout", list(MASKED))
+def test_limits_with_two_broken_cables_match_highs(layout, actuator, moving):
+    make, box, k = MASKED[layout]
+    seed = 100 + [*MASKED].index(layout) * 4 + 2 * actuator + moving
+    rng = np.random.default_rng(seed)
+    feasible, per = [], N_CASES // 5 // 4
+    for _ in range(4):
+        robot = random_robot(make, rng)
+        r, d, v = random_cases(LAYOUT_BOXES[box], per, rng, moving)
+        broken = random_masks(robot.n_cables, k, per, rng)
+        feasible.append(compare(robot, r, d, v, broken, actuator))
+    feasible = np.concatenate(feasible)
+    assert 0.05 < feasible.mean() < 0.95, feasible.mean()
+
+
+def test_a_mask_of_one_broken_cable_equals_its_index():
+    rng = np.random.default_rng(7)
+    robot = random_robot(cube_robot, rng)
+    r, d, v = random_cases(LAYOUT_BOXES["cube8"], 300, rng, True)
+    by_index = jc.accel_limits(robot, r, d, v, broken=3)
+    by_mask = jc.accel_limits(robot, r, d, v, broken=np.arange(8) == 3)
+    np.testing.assert_array_equal(by_index.feasible, by_mask.feasible)
+    assert 0.05 < float(np.mean(by_index.feasible)) < 0.95
+    for a, b in ((by_index.a_min, by_mask.a_min), (by_index.a_max, by_mask.a_max)):
+        np.testing.assert_allclose(b, a, rtol=1e-11, atol=1e-11)
+
+
+def test_masks_leaving_too_few_cables_and_iterative_masks_are_refused():
+    robot = cube_robot()
+    r = np.full((1, 3), 1.0)
+    d = np.array([[0.0, 0.0, 1.0]])
+    with pytest.raises(jc.InputError, match="broken: 8 cables with 6 broken leave 2 live"):
+        jc.accel_limits(robot, r, d, broken=np.arange(8) < 6)
+    with pytest.raises(jc.InputError, match=r"needs shape \(\.\.\., 8\)"):
+        jc.accel_limits(robot, r, d, broken=np.ones(4, bool))
+    with pytest.raises(jc.InputError, match="iterative method takes one broken cable"):
+        jc.accel_limits(robot, r, d, broken=np.arange(8) < 2, method="iterative")
 
 
 @pytest.mark.parametrize("broken", [2, None], ids=["3live", "4live"])

@@ -42,7 +42,9 @@ def _line_setup(cf, t=0.6):
     r = case.sp + jnp.asarray([0.3, 0.05, 0.0])  # in the residual workspace
     v = 0.3 * (case.sp - r) / jnp.linalg.norm(case.sp - r)  # along the line: no lateral term
     line = line_plan(r, v, case.sp, jnp.asarray(t), jnp.asarray(1.0))
-    sensed = ro.Sensed(r, v, jnp.asarray(Phase.LINE), jnp.asarray(0.0), False, False)
+    sensed = ro.Sensed(
+        r, v, jnp.asarray(Phase.LINE), jnp.asarray(0.0), False, False, False, case.sp
+    )
     lo = LineStep(
         line, jnp.asarray(0.0), False, jnp.asarray(-5.0), jnp.asarray(5.0), False, False, False
     )

@@ -140,6 +140,14 @@ class TuneSpec:
     source: str = ""
 
     def __post_init__(self):
+        for study, field in ((self.training, "training"), (self.held_out, "held_out")):
+            if study.states.two_failures:
+                raise InputError(
+                    f"{field}: tuning takes studies of one broken cable per state (the safe "
+                    "poses are tuned per cable); this study breaks pairs",
+                    fix="tune on a single-failure study (states.broken = [1, 2, ...])",
+                    field=field,
+                )
         for name in ("sp_margin_N", "sp_weight", "size_torque", "size_rho"):
             x = getattr(self, name)
             if not (isinstance(x, int | float) and np.isfinite(x) and x >= 0):

@@ -36,7 +36,14 @@ from jaxcable.limits.workspace import slice_barycentre
 from jaxcable.recovery.types import PLANNING
 from jaxcable.recovery.validate import check_robot_supported
 from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, DTYPES, PARAM_UNITS, StudySpec
-from jaxcable.studies.states import DIRECTIONS, SAMPLINGS, Interval, Levels, StateSampling
+from jaxcable.studies.states import (
+    DIRECTIONS,
+    SAMPLINGS,
+    Interval,
+    Levels,
+    StateSampling,
+    failure_name,
+)
 
 __all__ = ["StudyFile", "load_study", "study_from_dict", "STUDY_DOC"]
 
@@ -66,6 +73,7 @@ _STATE_KEYS = (
     "z",
     "speed",
     "direction",
+    "second_failure_time",
 )
 
 #: The direction rules as a file writes them: '"sphere", "horizontal", "towards_sp"'.
@@ -127,14 +135,7 @@ def _sampling(data: dict, source: Source, m: int) -> StateSampling:
     keys = ("states",)
     sampling = as_str(tab, "sampling", source, keys, SAMPLINGS) if "sampling" in tab else "quasi"
     grid = sampling == "grid"
-    broken = tab["broken"]
-    broken = [broken] if isinstance(broken, int) and not isinstance(broken, bool) else broken
-    if not _distinct_ints(broken, 1, m):
-        raise source.error(
-            ("states", "broken"),
-            f"expected distinct cable numbers 1..{m} (1-based, as in the paper), got "
-            f"{tab['broken']!r}",
-        )
+    broken = _broken_sets(tab["broken"], source, m)
     q = {}
     for key, default in (("x", None), ("y", None), ("z", None), ("speed", 0.0), ("time", 0.5)):
         if key not in tab and default is None:
@@ -158,6 +159,10 @@ def _sampling(data: dict, source: Source, m: int) -> StateSampling:
         kw["seed"] = as_int(tab, "seed", source, keys, lo=0)
     if "region" in tab:
         kw["region"] = as_str(tab, "region", source, keys, ("workspace", "box"))
+    if "second_failure_time" in tab:
+        kw["second_delay"] = _quantity(
+            tab["second_failure_time"], source, ("states", "second_failure_time"), grid=grid
+        )
     try:
         return StateSampling(
             x=q["x"],
@@ -166,7 +171,7 @@ def _sampling(data: dict, source: Source, m: int) -> StateSampling:
             speed=q["speed"],
             direction=direction,
             time=q["time"],
-            broken=tuple(b - 1 for b in broken),
+            broken=tuple(b - 1 if isinstance(b, int) else (b[0] - 1, b[1] - 1) for b in broken),
             sampling=sampling,
             **kw,
         )
@@ -174,7 +179,36 @@ def _sampling(data: dict, source: Source, m: int) -> StateSampling:
         raise source.wrap(err, ("states",)) from None
 
 
-def _safe_poses(data: dict, source: Source, robot, broken: tuple[int, ...]) -> dict:
+def _broken_sets(value, source: Source, m: int) -> list:
+    r"""``states.broken`` (1-based): a cable, a list of distinct cables, a list of pairs
+    ``[[1, 2], ...]`` (two broken: the first listed fails first) mixed with cables, or
+    ``"pairs"`` (every pair ``a < b``)."""
+    keys = ("states", "broken")
+    if value == "pairs":
+        return [[a, b] for a in range(1, m + 1) for b in range(a + 1, m + 1)]
+    value = [value] if isinstance(value, int) and not isinstance(value, bool) else value
+    singles = [b for b in value if not isinstance(b, list)] if isinstance(value, list) else None
+    pairs = [b for b in value if isinstance(b, list)] if isinstance(value, list) else []
+    pair_ok = all(len(p) == 2 and _distinct_ints(p, 1, m) for p in pairs)
+    if singles is None or (singles and not _distinct_ints(singles, 1, m)) or not pair_ok:
+        raise source.error(
+            keys,
+            f"expected distinct cable numbers 1..{m} (1-based, as in the paper), pairs of "
+            f'two different cables [[1, 2], ...] or "pairs", got {value!r}',
+        )
+    if not value or len({repr(b) for b in value}) != len(value):
+        raise source.error(keys, f"expected distinct broken sets, got {value!r}")
+    if pairs and m - 2 < 3:
+        raise source.error(
+            keys,
+            f"{m} cables with two broken leave {m - 2} live; at least 3 are needed (break one "
+            "cable at a time, or use a robot with 5 or more cables)",
+        )
+    return value
+
+
+def _safe_poses(data: dict, source: Source, robot, sampling) -> dict:
+    needed = sampling.needed_poses()
     tab = table(data, "safe_pose", ("position", "height", "bounded"), source)
     if ("position" in tab) == ("height" in tab):
         raise source.error(
@@ -187,28 +221,40 @@ def _safe_poses(data: dict, source: Source, robot, broken: tuple[int, ...]) -> d
         z = as_float(tab, "height", source, ("safe_pose",))
         bounded = as_bool(tab, "bounded", source, ("safe_pose",)) if "bounded" in tab else False
         out = {}
-        for b in broken:
+        for b in needed:
+            dead = b if isinstance(b, int) else np.isin(np.arange(robot.n_cables), b)
             try:
-                out[b] = slice_barycentre(robot, z, b, bounded=bounded)
+                out[b] = slice_barycentre(robot, z, dead, bounded=bounded)
             except InputError as err:
+                err = InputError(
+                    f"{err.problem} with {'cable' if isinstance(b, int) else 'cables'} "
+                    f"{failure_name(b)} broken",
+                    fix=err.fix,
+                    field=err.field,
+                )
                 raise source.wrap(err, ("safe_pose",), {"z": "height"}) from None
         return out
     pos = tab["position"]
     keys = ("safe_pose", "position")
     if isinstance(pos, dict):
         given = {}
+        by_name = {failure_name(b): b for b in needed}
         for key, value in pos.items():
-            if not (key.isdigit() and 1 <= int(key) <= robot.n_cables):
+            if key.isdigit() and 1 <= int(key) <= robot.n_cables and key not in by_name:
+                continue  # a cable no state breaks alone
+            if key not in by_name:
                 raise source.error(
-                    keys, f"expected cable numbers 1..{robot.n_cables} as keys, got {key!r}"
+                    keys,
+                    f"expected the broken sets {list(by_name)} as keys (a cable, or a pair "
+                    f'"1-2"), got {key!r}',
                 )
-            given[int(key) - 1] = point(value, source, (*keys, key))
-        missing = [b + 1 for b in broken if b not in given]
+            given[by_name[key]] = point(value, source, (*keys, key))
+        missing = [failure_name(b) for b in needed if b not in given]
         if missing:
             raise source.error(keys, f"no safe pose for broken cable(s) {missing}")
-        return {b: given[b] for b in broken}
+        return given
     p = point(pos, source, keys)
-    return {b: p for b in broken}
+    return {b: p for b in needed}
 
 
 def study_from_dict(
@@ -224,7 +270,7 @@ def study_from_dict(
     except InputError as err:
         raise source.wrap(err, ("robot",)) from None
     sampling = _sampling(data, source, robot.n_cables)
-    sp = _safe_poses(data, source, robot, sampling.broken)
+    sp = _safe_poses(data, source, robot, sampling)
     plan_tab = table(data, "planning", ("variants",), source)
     variants = plan_tab.get("variants", list(PLANNING))
     names_ok = isinstance(variants, list) and all(v in PLANNING for v in variants)

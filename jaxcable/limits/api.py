@@ -26,7 +26,7 @@ import numpy as np
 from jaxcable.errors import InputError
 from jaxcable.limits.exact import limits_four, limits_three, limits_zonotope
 from jaxcable.limits.iterative import DEFAULT_ITERATIONS, DEFAULT_SHRINK, limits_iterative
-from jaxcable.limits.problem import LineProblem, build_problem
+from jaxcable.limits.problem import LineProblem, build_problem, is_mask
 from jaxcable.model.robot import CableRobot
 from jaxcable.model.vectors import reduce_last
 
@@ -58,9 +58,19 @@ def limits_kernel(
     shrink: float = DEFAULT_SHRINK,
 ) -> Limits:
     r"""Limits for one sample: ``r``, ``d``, ``v`` of shape ``(3,)``, ``broken`` a scalar
-    integer (0-based) or None (intact). No validation of values (see :func:`accel_limits`);
-    jitted, and meant to be called inside the caller's ``jax.vmap`` / ``jax.jit``."""
+    integer (0-based), a boolean mask ``(m,)`` of the broken cables (any number; the exact
+    method is then the zonotope one, for every live set in one program) or None (intact). No
+    validation of values (see :func:`accel_limits`); jitted, and meant to be called inside the
+    caller's ``jax.vmap`` / ``jax.jit``."""
     m = robot.n_cables
+    if is_mask(broken):
+        if method == "iterative":
+            raise InputError(
+                "method: the iterative method takes one broken cable (an index), not a mask of "
+                "several; use method='exact'",
+                field="method",
+            )
+        return Limits(*limits_zonotope(build_problem(robot, r, d, v, broken), actuator))
     k = m if broken is None else m - 1
     if k < 3:
         raise InputError(
@@ -97,10 +107,13 @@ def _batched(robot, r, d, v, broken, *, batch, dtype, actuator, method, iteratio
     if intact:
         out = jax.vmap(lambda r_, d_, v_: kernel(robot, r_, d_, v_, None))(*flat)
     else:
-        # A scalar broken index is shared by the batch (not broadcast): one select per cable.
-        if broken.ndim:
-            broken = jnp.broadcast_to(broken, batch).reshape(n)
-        b_axis = 0 if broken.ndim else None
+        # A scalar broken index (or one mask) is shared by the batch (not broadcast): one
+        # select per cable.
+        per_sample = broken.ndim > (1 if broken.dtype == bool else 0)
+        if per_sample:
+            tail = broken.shape[-1:] if broken.dtype == bool else ()
+            broken = jnp.broadcast_to(broken, batch + tail).reshape((n,) + tail)
+        b_axis = 0 if per_sample else None
         out = jax.vmap(
             lambda r_, d_, v_, b_: kernel(robot, r_, d_, v_, b_), in_axes=(0, 0, 0, b_axis)
         )(*flat, broken)
@@ -140,9 +153,11 @@ def accel_limits(
         d: ``(..., 3)`` directions; normalised internally (zero length: infeasible, NaN).
         v: ``(..., 3)`` velocities [m/s]; zero if None.
         broken: None (intact robot), or the 0-based index of the broken cable (paper cable 3 is
-            index 2), a scalar or an integer array broadcasting with the batch. Concrete values
-            out of ``[0, m)`` raise :class:`~jaxcable.errors.InputError` (a ``ValueError``);
-            traced ones give infeasible NaN results.
+            index 2), a scalar or an integer array broadcasting with the batch, or a boolean
+            mask ``(..., m)`` of the broken cables (one or more; e.g. two of an 8-cable
+            robot), shared or per sample. Concrete indices out of ``[0, m)`` and masks leaving
+            fewer than 3 live cables raise :class:`~jaxcable.errors.InputError` (a
+            ``ValueError``); traced out-of-range indices give infeasible NaN results.
         actuator: include the motor-torque rows (False: the paper's previous method).
         method: ``"exact"``, ``"zonotope"`` (exact, forced general solver) or ``"iterative"``
             (the paper's section 3.2.2; ``iterations`` and ``shrink`` tune it).
@@ -170,11 +185,36 @@ def accel_limits(
     shapes = [r.shape[:-1], d.shape[:-1], v.shape[:-1]]
     m = robot.n_cables
     intact = broken is None
-    if not intact:
+    if not intact and jnp.asarray(broken).dtype == bool:
+        broken = jnp.asarray(broken)
+        if broken.ndim < 1 or broken.shape[-1] != m:
+            raise InputError(
+                f"broken: a mask of the broken cables needs shape (..., {m}), got "
+                f"{tuple(broken.shape)}",
+                field="broken",
+            )
+        if not isinstance(broken, jax.core.Tracer):
+            live = m - np.asarray(broken).sum(axis=-1)
+            if np.any(live < 3):
+                raise InputError(
+                    f"broken: {m} cables with {m - int(live.min())} broken leave "
+                    f"{int(live.min())} live; the limits need at least 3",
+                    field="broken",
+                )
+        if method == "iterative":
+            raise InputError(
+                "method: the iterative method takes one broken cable (an index), not a mask of "
+                "several; use method='exact'",
+                field="method",
+            )
+        shapes.append(broken.shape[:-1])
+    elif not intact:
         broken = jnp.asarray(broken)
         if not jnp.issubdtype(broken.dtype, jnp.integer):
             raise InputError(
-                f"broken: expected an integer cable index, got dtype {broken.dtype}", field="broken"
+                f"broken: expected an integer cable index or a boolean mask of the broken "
+                f"cables, got dtype {broken.dtype}",
+                field="broken",
             )
         if m - 1 < 3:
             raise InputError(

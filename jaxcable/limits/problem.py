@@ -76,6 +76,12 @@ def stacked(p: LineProblem) -> LineProblem:
     )
 
 
+def is_mask(broken) -> bool:
+    r"""Whether ``broken`` is a boolean mask ``(m,)`` of the broken cables (any number broken)
+    rather than one integer index (or None)."""
+    return broken is not None and jnp.ndim(broken) == 1 and jnp.asarray(broken).dtype == bool
+
+
 def build_problem(
     robot: CableRobot, r: jax.Array, d: jax.Array, v: jax.Array, broken: jax.Array | None
 ) -> LineProblem:
@@ -83,8 +89,10 @@ def build_problem(
 
     ``d`` is normalised here. ``c_min``/``c_max`` are the motors' torque bounds at their
     speeds ``-(u_l . v)/rho_l`` (:func:`~jaxcable.model.robot.speed_torque_bounds`).
-    ``valid`` is False when ``d`` has zero length, when ``r`` lies on a live anchor (a cable
-    of zero length has no direction), or when ``broken`` is out of range; such samples come
+    ``broken``: None (intact), a 0-based index (its cable is dropped: ``k = m - 1`` live) or
+    a boolean mask ``(m,)`` of the broken cables (every cable kept, the dead ones inert: see
+    below). ``valid`` is False when ``d`` has zero length, when ``r`` lies on a live anchor (a
+    cable of zero length has no direction), or when ``broken`` is out of range; such samples come
     back infeasible with NaN limits, never as an exception.
     """
     m = robot.n_cables
@@ -104,7 +112,8 @@ def build_problem(
         (tuple(robot.anchors[i, c] for c in range(3)), {f: getattr(robot, f)[i] for f in fields})
         for i in range(m)
     ]
-    live = select_live(per_cable, broken)
+    masked = is_mask(broken)
+    live = per_cable if masked else select_live(per_cable, broken)
     u, e, kappa, on_anchor, c_min, c_max = [], [], [], [], [], []
     for anchor, par in live:
         vec = tuple(anchor[c] - rv[c] for c in range(3))  # eq. 28
@@ -128,8 +137,27 @@ def build_problem(
         tuple(par[f] for _, par in live) for f in ("tau_min", "tau_max", "rho")
     )
 
+    if masked:
+        # A mask of the broken cables (several may be broken, issue 17): every cable stays a
+        # column, a dead one with the box [0, 0], no direction (u = 0: it spans nothing) and a
+        # torque row that cannot bind (e = kappa = 0 within [-1, 1] N m: its motor is
+        # decoupled). The LP is the same as with the dead columns dropped.
+        dead = [broken[i] for i in range(m)]
+        zero = jnp.zeros((), dtype)
+        one = jnp.ones((), dtype)
+        u = [tuple(jnp.where(dl, zero, x) for x in ul) for dl, ul in zip(dead, u, strict=True)]
+        e, kappa = (
+            [jnp.where(dl, zero, x) for dl, x in zip(dead, xs, strict=True)] for xs in (e, kappa)
+        )
+        c_min = [jnp.where(dl, -one, x) for dl, x in zip(dead, c_min, strict=True)]
+        c_max = [jnp.where(dl, one, x) for dl, x in zip(dead, c_max, strict=True)]
+        tau_min, tau_max = (
+            tuple(jnp.where(dl, zero, x) for dl, x in zip(dead, xs, strict=True))
+            for xs in (tau_min, tau_max)
+        )
+        on_anchor = [a & ~dl for a, dl in zip(on_anchor, dead, strict=True)]
     valid = (dnorm > tiny) & ~chain(jnp.logical_or, on_anchor)
-    if broken is not None:
+    if broken is not None and not masked:
         valid = valid & (broken >= 0) & (broken < m)
     return LineProblem(
         u=tuple(u),

@@ -40,6 +40,12 @@ CONNECTING (the connecting path), LINE (the straight line), HOLD (holding after 
   strategy stops there (``replan_exhausted``): the hold then keeps the stop point, not the SP.
 * **Hold**: PD on the SP (or on the stop point, above): not part of the strategy, and not
   judged (:class:`~jaxcable.recovery.types.Summary`).
+* **A second failure** (robots of 5 or more cables; ``FailureCase.broken2``, issue 17, not in
+  the paper): cable ``broken2`` breaks at ``t_fail2`` (the plant at once, the controller
+  ``detection_delay`` later, as the first). At its detection the strategy starts again,
+  whatever its phase: a connecting path, a line to ``sp2``, a hold there. Every stage reads the
+  broken set at the step's time (:func:`dead_cables`; the limits and the connecting path as a
+  mask). Without ``broken2`` the program is the one-failure one.
 
 Every phase yields a commanded acceleration ``a`` (eq. 24: the line's acceleration along ``d``
 in the absolute frame); tensions from the distribution above, and motor torques from eq. 7 with
@@ -160,6 +166,43 @@ class _BatchLast(NamedTuple):
     t_fail: jax.Array
     sp: jax.Array
     broken: jax.Array
+    broken2: jax.Array | None = None
+    t_fail2: jax.Array | None = None
+    sp2: jax.Array | None = None
+
+
+def dead_cables(case, m: int, t, delay=0.0) -> jax.Array:
+    r"""``(m,)`` bool: the cables broken by time ``t - delay`` (one sample; ``delay``: the
+    detection delay, for what the controller knows). With a second failure (``broken2 >= 0``)
+    its cable joins at ``t_fail2``."""
+    idx = jnp.arange(m)
+    dead = (idx == case.broken) & (t >= case.t_fail + delay)
+    if case.broken2 is not None:
+        dead = dead | ((idx == case.broken2) & (t >= case.t_fail2 + delay))
+    return dead
+
+
+def _second_seen(case, t, delay) -> jax.Array:
+    """Whether a second failure has been detected by ``t`` (False without one)."""
+    if case.broken2 is None:
+        return jnp.zeros((), bool)
+    return (case.broken2 >= 0) & (t >= case.t_fail2 + delay)
+
+
+def safe_pose_at(case, t, delay) -> jax.Array:
+    r"""The safe pose the strategy aims at at ``t``: ``sp``, then ``sp2`` from the detection
+    of a second failure on."""
+    if case.sp2 is None:
+        return case.sp
+    return jnp.where(_second_seen(case, t, delay), case.sp2, case.sp)
+
+
+def _broken_arg(case, m: int, t, delay):
+    r"""The broken set as the limits and the connecting path take it: the index with one
+    failure (the one-failure program), else the mask of the failures detected by ``t``."""
+    if case.broken2 is None:
+        return case.broken
+    return dead_cables(case, m, t, delay) | (jnp.arange(m) == case.broken)
 
 
 class StepContext(NamedTuple):
@@ -200,6 +243,8 @@ class Sensed(NamedTuple):
     v_perp: jax.Array
     end_connect: jax.Array
     timeout: jax.Array
+    restart: jax.Array  # a second failure was detected in this step (the strategy restarts)
+    sp: jax.Array  # the safe pose aimed at from this step (sp2 after a second failure)
 
 
 class Transition(NamedTuple):
@@ -299,9 +344,8 @@ def _connect_fn(robot, settings):
         if connect == "lp" and m > 4:  # more than three live cables: the general LP (exact)
 
             def general(r, v, sp, broken):
-                return connect_lp_general(
-                    robot, r, v, sp, jnp.arange(m) == broken, actuator=actuator
-                )
+                mask = broken if broken.ndim else jnp.arange(m) == broken
+                return connect_lp_general(robot, r, v, sp, mask, actuator=actuator)
 
             return general
         if connect == "lp":
@@ -356,8 +400,9 @@ def sense(ctx: StepContext, case, l0, carry: Carry) -> Sensed:
     robot, settings, t = ctx.robot, ctx.settings, ctx.t
     m = robot.n_cables
     dtype = robot.anchors.dtype
-    detected = t >= case.t_fail + settings.detection_delay
-    alive_c = jnp.where(detected, (jnp.arange(m) != case.broken).astype(dtype), 1.0)
+    delay = settings.detection_delay
+    detected = t >= case.t_fail + delay
+    alive_c = (~dead_cables(case, m, t, delay)).astype(dtype)
     st = carry.plant
     lengths = l0 + robot.rho * st.theta
     r_est = direct_kinematics(
@@ -365,12 +410,19 @@ def sense(ctx: StepContext, case, l0, carry: Carry) -> Sensed:
     )
     v_est = _velocity(robot, r_est, st.omega, alive_c)
     phase = jnp.where((carry.phase == Phase.NOMINAL) & detected, Phase.CONNECTING, carry.phase)
-    _, _, _, v_perp = moving_frame(r_est, v_est, case.sp)
-    since = t - (case.t_fail + settings.detection_delay)
+    # A second failure detected in this step: the strategy starts again from the new live set
+    # (a connecting path, then a line to ``sp2``), whatever phase it was in.
+    seen2 = _second_seen(case, t, delay)
+    restart = seen2 & ~_second_seen(case, t - ctx.dt, delay)
+    phase = jnp.where(restart, Phase.CONNECTING, phase)
+    sp = safe_pose_at(case, t, delay)
+    _, _, _, v_perp = moving_frame(r_est, v_est, sp)
+    t_detect = case.t_fail if case.t_fail2 is None else jnp.where(seen2, case.t_fail2, case.t_fail)
+    since = t - (t_detect + delay)
     connecting = phase == Phase.CONNECTING
     reached = connecting & (v_perp < settings.connect_threshold)
     timeout = connecting & ~reached & (since >= settings.max_connect_s)
-    return Sensed(r_est, v_est, phase, v_perp, reached | timeout, timeout)
+    return Sensed(r_est, v_est, phase, v_perp, reached | timeout, timeout, restart, sp)
 
 
 def _line_kwargs(settings):
@@ -405,10 +457,14 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
     admissible (where it is, it is what the search returns)."""
     robot, settings, t, block = ctx.robot, ctx.settings, ctx.t, ctx.block
     kwargs = _line_kwargs(settings)
+    m, delay = robot.n_cables, settings.detection_delay
+
+    def limits_of(case):
+        return _limits_fn(robot, _broken_arg(case, m, t, delay), settings)
 
     def advance_with(limits_of):
         def advance(case, line, s: Sensed):
-            step = line_advance(line, s.r_est, s.v_est, t, case.sp, limits_of(case), **kwargs)
+            step = line_advance(line, s.r_est, s.v_est, t, s.sp, limits_of(case), **kwargs)
             need = s.end_connect | ((s.phase == Phase.LINE) & step.replan)
             return step, need
 
@@ -418,7 +474,7 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
         nan = jnp.full((), jnp.nan, robot.anchors.dtype)
         return lambda r, d, v: (nan, nan)
 
-    with_limits = advance_with(lambda case: _limits_fn(robot, case.broken, settings))
+    with_limits = advance_with(limits_of)
     args = (cases, carry.line, sensed)
     if robot.n_cables <= 5:
         # Three or four live cables: the limits are the closed forms of ``limits_three`` and
@@ -437,9 +493,8 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
 
     def plan_with(planner):
         def plan(case, s: Sensed):
-            lim = _limits_fn(robot, case.broken, settings)
             v_plan = jnp.where(s.end_connect, s.v_est, 0.0 * s.v_est)
-            return planner(lim, s.r_est, v_plan, case.sp, t)
+            return planner(limits_of(case), s.r_est, v_plan, s.sp, t)
 
         return plan
 
@@ -451,8 +506,7 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
     )
 
     def event(case, s: Sensed, adv_: LineStep, plan_: LineState):
-        lim = _limits_fn(robot, case.broken, settings)
-        started = line_advance(plan_, s.r_est, s.v_est, t, case.sp, lim, **kwargs)
+        started = line_advance(plan_, s.r_est, s.v_est, t, s.sp, limits_of(case), **kwargs)
         back = line_replan(adv_, plan_, t)
         return jax.tree_util.tree_map(lambda a, b: jnp.where(s.end_connect, a, b), started, back)
 
@@ -462,18 +516,23 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
 def transition(ctx: StepContext, carry: Carry, s: Sensed, lo: LineStep) -> Transition:
     r"""Stage 3 (one sample): the phase after this step's events. The connecting path hands
     over to the line when it ends; the line hands over to the hold when its law is over or it
-    stopped off the SP with no law left (``exhausted``: the hold then keeps the stop point)."""
+    stopped off the SP with no law left (``exhausted``: the hold then keeps the stop point).
+    A second failure (``s.restart``) starts the strategy again: the end of the connecting
+    path, the hold's start and target are those of the new run."""
     t = ctx.t
     phase = jnp.where(s.end_connect, Phase.LINE, s.phase)
     in_line = phase == Phase.LINE
     exhausted = in_line & lo.exhausted
     to_hold = in_line & (lo.done | lo.exhausted)
+    nan = jnp.full_like(carry.t_line, jnp.nan)
+    t_line, t_hold = (jnp.where(s.restart, nan, x) for x in (carry.t_line, carry.t_hold))
+    hold_target = jnp.where(s.restart, s.sp, carry.hold_target)
     return Transition(
         phase=jnp.where(to_hold, Phase.HOLD, phase),
         line=jax.tree_util.tree_map(lambda a, b: jnp.where(in_line, a, b), lo.state, carry.line),
-        t_line=jnp.where(s.end_connect, t, carry.t_line),
-        t_hold=jnp.where(to_hold & jnp.isnan(carry.t_hold), t, carry.t_hold),
-        hold_target=jnp.where(exhausted, s.r_est, carry.hold_target),
+        t_line=jnp.where(s.end_connect, t, t_line),
+        t_hold=jnp.where(to_hold & jnp.isnan(t_hold), t, t_hold),
+        hold_target=jnp.where(exhausted, s.r_est, hold_target),
         exhausted=exhausted,
         to_hold=to_hold,
         in_line=in_line,
@@ -496,8 +555,9 @@ def connecting_path(ctx: StepContext, cases, sensed: Sensed, tr: Transition) -> 
         fallback=jnp.zeros((batch,), bool),
     )
     # Many samples connect at once (failures at one time): larger blocks for this pass.
+    m, delay, t = robot.n_cables, settings.detection_delay, ctx.t
     return masked_map(
-        lambda c, s: connect(s.r_est, s.v_est, c.sp, c.broken),
+        lambda c, s: connect(s.r_est, s.v_est, s.sp, _broken_arg(c, m, t, delay)),
         connecting,
         (cases, sensed),
         default,
@@ -517,11 +577,8 @@ def command(ctx: StepContext, case, s: Sensed, tr: Transition, a_along, cn: Conn
     robot, settings, t = ctx.robot, ctx.settings, ctx.t
     m = robot.n_cables
     dtype = robot.anchors.dtype
-    failed = t >= case.t_fail
-    detected = t >= case.t_fail + settings.detection_delay
-    alive_after = (jnp.arange(m) != case.broken).astype(dtype)
-    alive_p = jnp.where(failed, alive_after, 1.0)
-    alive_c = jnp.where(detected, alive_after, 1.0)
+    alive_p = (~dead_cables(case, m, t)).astype(dtype)
+    alive_c = (~dead_cables(case, m, t, settings.detection_delay)).astype(dtype)
     r_est, v_est, ln = s.r_est, s.v_est, tr.line
     r_ref = case.r_fail + case.v_fail * (t - case.t_fail)
     a_nom = settings.kp * (r_ref - r_est) + settings.kd * (case.v_fail - v_est)
@@ -584,7 +641,7 @@ def plant_substeps(ctx: StepContext, cases, l0, carry: Carry, cmd: Command) -> P
     def advance(case, st, c_, tau, taut, taut_prev, res, res_max, retight):
         rdd, thdd = plant_accelerations(robot, st, c_, tau)
         st = plant_integrate(st, rdd, thdd, h)
-        live = (t >= case.t_fail) & (jnp.arange(m) != case.broken)
+        live = (t >= case.t_fail) & ~dead_cables(case, m, t)
         retight = retight | rany(live & (taut > 0) & (taut_prev == 0))
         return st, jnp.maximum(res_max, res), retight
 
@@ -643,7 +700,7 @@ def observe(
     c_rng, t_rng = robot.c_max - robot.c_min, robot.tau_max - robot.tau_min  # (m,)
     tol_c = settings.limit_tol * c_rng  # (m,) [N m]
     tol_t = settings.limit_tol * t_rng  # (m,) [N]
-    live = (jnp.arange(m) != case.broken)[None, :]  # (1, m): after the failure
+    live = ~dead_cables(case, m, ctx.t)[None, :]  # (1, m): judged after the first failure
     taus = pl.taus  # (substeps, m)
     tau_live = jnp.where(live, taus, jnp.nan)
     outside = (taus < (robot.tau_min - tol_t)[None, :]) | (taus > (robot.tau_max + tol_t)[None, :])
@@ -651,7 +708,8 @@ def observe(
     motor = cmd.live_motor
     excess = jnp.where(motor, jnp.maximum(cmd.beyond, 0.0), 0.0)
     st = pl.state
-    err2 = mdot(st.r - case.sp, st.r - case.sp)
+    sp = safe_pose_at(case, ctx.t, settings.detection_delay)
+    err2 = mdot(st.r - sp, st.r - sp)
     err, speed = jnp.sqrt(err2), jnp.sqrt(mdot(st.v, st.v))
     in_connect = tr.phase == Phase.CONNECTING
     on_line = tr.phase == Phase.LINE
@@ -734,7 +792,13 @@ def finalize(case, settings: Settings, last: Carry) -> Summary:
     r"""The :class:`Summary` of one sample from its last carry: the accumulated rows, and the
     rows the table marks ``final`` (the verdict)."""
     acc = unpack(last.acc)
-    t_detect = case.t_fail + settings.detection_delay
+    delay = settings.detection_delay
+    # A second failure within the run restarted the strategy: it is judged from its detection.
+    seen2 = _second_seen(case, settings.duration, delay)
+    t_detect = (
+        case.t_fail if case.t_fail2 is None else jnp.where(seen2, case.t_fail2, case.t_fail)
+    ) + delay
+    sp = safe_pose_at(case, settings.duration, delay)
     nan = jnp.asarray(jnp.nan, acc["final_position_error_m"].dtype)
     unfinished = last.phase != Phase.HOLD
     reached = (
@@ -767,7 +831,7 @@ def finalize(case, settings: Settings, last: Carry) -> Summary:
         "recovery_time_s": jnp.where(reached, acc["recovery_time_s"] - case.t_fail, nan),
         "strategy_time_s": last.t_hold - case.t_fail,
         "connecting_path_s": last.t_line - t_detect,
-        "hold_position_error_m": jnp.sqrt(mdot(last.plant.r - case.sp, last.plant.r - case.sp)),
+        "hold_position_error_m": jnp.sqrt(mdot(last.plant.r - sp, last.plant.r - sp)),
         "hold_speed_m_s": jnp.sqrt(mdot(last.plant.v, last.plant.v)),
         "scenario": last.line.scenario,
         "replans": last.line.replans,
@@ -805,7 +869,7 @@ def _step(robot, settings, block, cases, l0, carry: Carry, k, record: bool):
         t_line=tr.t_line,
         t_hold=tr.t_hold,
         hold_target=tr.hold_target,
-        exhausted=carry.exhausted | tr.exhausted,
+        exhausted=(carry.exhausted & ~sensed.restart) | tr.exhausted,
         timeout=carry.timeout | (sensed.timeout & sensed.end_connect),
         since_retight=since,
         acc=acc,
@@ -853,7 +917,12 @@ def rollout(
     block = default_block(batch) if block is None else int(block)
     # Inside, the batch axis is last (BATCH): move it there once, and back at the end.
     # (A NamedTuple, not a FailureCase: its check of the point axis would see the batch axis.)
-    cases = _BatchLast(*(jnp.moveaxis(getattr(cases, f), 0, -1) for f in _BatchLast._fields))
+    cases = _BatchLast(
+        *(
+            None if getattr(cases, f) is None else jnp.moveaxis(getattr(cases, f), 0, -1)
+            for f in _BatchLast._fields
+        )
+    )
     carry0, l0 = jax.vmap(lambda c: _init(robot, c, settings), in_axes=BATCH, out_axes=BATCH)(cases)
 
     def body(carry, k):
@@ -870,12 +939,21 @@ def rollout(
 
 def _as_batch(robot, cases: FailureCase) -> FailureCase:
     dtype = robot.anchors.dtype
+    two = cases.broken2 is not None
+    t_fail = jnp.asarray(cases.t_fail, dtype)
+    sp = jnp.asarray(cases.sp, dtype)
     return FailureCase(
         r_fail=jnp.asarray(cases.r_fail, dtype),
         v_fail=jnp.asarray(cases.v_fail, dtype),
-        t_fail=jnp.asarray(cases.t_fail, dtype),
-        sp=jnp.asarray(cases.sp, dtype),
+        t_fail=t_fail,
+        sp=sp,
         broken=jnp.asarray(cases.broken, jnp.int32),
+        # A second failure: at the first's time and towards the same SP unless given.
+        broken2=jnp.asarray(cases.broken2, jnp.int32) if two else None,
+        t_fail2=(t_fail if cases.t_fail2 is None else jnp.asarray(cases.t_fail2, dtype))
+        if two
+        else None,
+        sp2=(sp if cases.sp2 is None else jnp.asarray(cases.sp2, dtype)) if two else None,
     )
 
 

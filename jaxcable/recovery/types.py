@@ -66,19 +66,36 @@ def _concrete_float(x) -> np.ndarray | None:
 class FailureCase:
     r"""A failure: cable ``broken`` (0-based, an integer leaf so it can be vmapped) fails at
     ``t_fail`` [s] with the end effector at ``r_fail`` (3,) [m] moving at ``v_fail`` (3,) [m/s];
-    the safe pose is ``sp`` (3,) [m]."""
+    the safe pose is ``sp`` (3,) [m].
+
+    Two failures (issue 17, robots of 5 or more cables): cable ``broken2`` fails too, at
+    ``t_fail2 >= t_fail`` (None: at ``t_fail``, both at once), and the strategy then re-plans
+    from the new live set towards ``sp2`` (None: ``sp``; for two failures at once ``sp`` is
+    the safe pose of the pair). ``broken2 = -1`` marks a sample of a batch with no second
+    failure. With ``broken2`` None (the default) the rollout is the one-failure program."""
 
     r_fail: jax.Array
     v_fail: jax.Array
     t_fail: jax.Array
     sp: jax.Array
     broken: jax.Array
+    broken2: jax.Array | None = None
+    t_fail2: jax.Array | None = None
+    sp2: jax.Array | None = None
 
     def __post_init__(self):
         # Concrete float leaves are checked (batched cases too: a leading axis is allowed);
         # tracers and in_axes placeholders pass. Whether the points suit a robot is checked by
         # :func:`jaxcable.recovery.rollout.check_case`.
-        for name in ("r_fail", "v_fail", "sp"):
+        if self.broken2 is None and (self.t_fail2 is not None or self.sp2 is not None):
+            raise InputError(
+                "broken2: t_fail2 and sp2 describe a second failure; give broken2 (the second "
+                "broken cable) with them",
+                field="broken2",
+            )
+        for name in ("r_fail", "v_fail", "sp", "sp2"):
+            if getattr(self, name) is None:
+                continue
             x = _concrete_float(getattr(self, name))
             if x is not None and (x.ndim < 1 or x.shape[-1] != 3):
                 raise InputError(
@@ -91,6 +108,16 @@ class FailureCase:
             raise InputError(
                 f"t_fail: expected a finite, non-negative time [s], got {t.tolist()}",
                 field="t_fail",
+            )
+        t2 = None if self.t_fail2 is None else _concrete_float(self.t_fail2)
+        if t2 is not None and not np.all(np.isfinite(t2)):
+            raise InputError(
+                f"t_fail2: expected finite times [s], got {t2.tolist()}", field="t_fail2"
+            )
+        if t is not None and t2 is not None and not np.all(t2 >= t):
+            raise InputError(
+                "t_fail2: the second failure cannot come before the first (t_fail2 >= t_fail)",
+                field="t_fail2",
             )
 
 

@@ -13,7 +13,8 @@ from jaxcable.recovery.types import FailureCase, Settings
 __all__ = ["check_robot_supported", "check_case", "SUPPORTED_CABLES"]
 
 #: The robots the recovery strategy simulates: point masses with 4 to 8 cables, one of them
-#: broken. With 4 (the paper's kind) every stage is the paper's; with 5-8 the tensions and the
+#: broken (two, at once or one after the other, with 5 or more: ``FailureCase.broken2``).
+#: With 4 (the paper's kind) every stage is the paper's; with 5-8 the tensions and the
 #: connecting-path LP are those of :mod:`jaxcable.recovery.redundant` (exact for any number of
 #: live cables), and the iterative connecting path (written for 3 live cables) is refused.
 SUPPORTED_CABLES = (4, 5, 6, 7, 8)
@@ -62,6 +63,8 @@ def check_case(robot: CableRobot, case: FailureCase, settings: Settings | None =
             f"broken: expected a 0-based cable index in [0, {m - 1}], got {broken.tolist()}",
             field="broken",
         )
+    if case.broken2 is not None:  # the live set first: it decides which SP can hold
+        _check_second(robot, case, settings)
     check_in_frame(robot, case.r_fail, "r_fail", "the failure position")
     check_in_frame(robot, case.sp, "sp", "the safe pose")
     if not bool(static_equilibrium(robot, np.asarray(case.sp), int(broken))):
@@ -76,5 +79,45 @@ def check_case(robot: CableRobot, case: FailureCase, settings: Settings | None =
         raise InputError(
             f"duration: the simulation ({settings.duration:g} s) must last longer than the "
             f"failure time ({float(case.t_fail):g} s)",
+            field="duration",
+        )
+
+
+def _check_second(robot: CableRobot, case: FailureCase, settings: Settings | None) -> None:
+    """The second failure of ``case`` (``broken2``, ``t_fail2``, ``sp2``): a cable other than
+    the first, at least 3 live after both, the final SP held by the live ones, in the run."""
+    m = robot.n_cables
+    b2 = np.asarray(case.broken2)
+    if b2.shape != () or not np.issubdtype(b2.dtype, np.integer) or not 0 <= b2 < m:
+        raise InputError(
+            f"broken2: expected a 0-based cable index in [0, {m - 1}], got {b2.tolist()}",
+            field="broken2",
+        )
+    if int(b2) == int(case.broken):
+        raise InputError(
+            f"broken2: the second broken cable must differ from the first ({int(b2) + 1})",
+            field="broken2",
+        )
+    if m - 2 < 3:
+        raise InputError(
+            f"broken2: {m} cables with two broken leave {m - 2} live; at least 3 are needed",
+            fix="break one cable only, or use a robot with 5 or more cables",
+            field="broken2",
+        )
+    sp, field = (case.sp, "sp") if case.sp2 is None else (case.sp2, "sp2")
+    check_in_frame(robot, sp, field, "the safe pose")
+    pair = np.isin(np.arange(m), [int(case.broken), int(b2)])
+    if not bool(static_equilibrium(robot, np.asarray(sp), pair)):
+        raise InputError(
+            f"{field}: {np.round(np.asarray(sp), 4).tolist()} is not in the residual static "
+            f"workspace with cables {int(case.broken) + 1} and {int(b2) + 1} broken",
+            fix="choose a safe pose inside it",
+            field=field,
+        )
+    t2 = float(case.t_fail if case.t_fail2 is None else case.t_fail2)
+    if settings is not None and not settings.duration > t2:
+        raise InputError(
+            f"duration: the simulation ({settings.duration:g} s) must last longer than the "
+            f"second failure ({t2:g} s)",
             field="duration",
         )

@@ -637,7 +637,9 @@ def headline_markdown(summary: dict) -> str:
 
 def survivability(ds) -> dict:
     r"""A robot's survivability from a failure study: per planning variant and per broken
-    cable (1-based, as in the study's ``broken`` coordinate), the simulated states, the clean
+    cable (1-based, as in the study's ``broken`` coordinate; with two failures, per pair
+    ``"a-b"`` of ``broken`` and ``broken2``, a row of one failure keeping its cable number),
+    the simulated states, the clean
     recoveries and the states that reached the SP, and the recovery time p50 / p95 of the
     states that reached it (issue 17's table; shares with Wilson intervals in
     :func:`survivability_markdown`). States outside the nominal workspace (not simulated) are
@@ -645,6 +647,17 @@ def survivability(ds) -> dict:
     names = [str(p) for p in ds["planning"].values]
     sim = np.asarray(ds.simulated.isel(planning=0).values, bool)
     broken = np.asarray(ds.broken.values)
+    keys = broken.astype(object)
+    if "broken2" in ds.coords:  # two failures: a pair is "a-b" (a fails first)
+        second = np.asarray(ds.broken2.values)
+        pair = second > 0
+        keys[pair] = [f"{a}-{b}" for a, b in zip(broken[pair], second[pair], strict=True)]
+        keys[~pair] = [int(a) for a in broken[~pair]]
+    else:
+        keys = [int(a) for a in broken]
+    keys = np.asarray(keys, dtype=object)
+    order = list(dict.fromkeys(k for k, ok in zip(keys, sim, strict=True) if ok))
+    order.sort(key=lambda k: (isinstance(k, str), tuple(map(int, str(k).split("-")))))
     out = {"study": str(ds.attrs.get("study_name", "study")), "variants": {}}
     for name in names:
         part = ds.sel(planning=name)
@@ -652,8 +665,8 @@ def survivability(ds) -> dict:
         reached = np.asarray(part.reached_sp.values, bool)
         t = np.asarray(part.recovery_time_s.values, float)
         rows = {}
-        for c in sorted({int(b) for b in broken[sim]}):
-            m = sim & (broken == c)
+        for c in order:
+            m = sim & (keys == c)
             rows[c] = {
                 "states": int(m.sum()),
                 "clean": int(clean[m].sum()),
@@ -672,7 +685,8 @@ def survivability_markdown(summary: dict) -> str:
     from jaxcable.report.stats import format_share
 
     names = list(summary["variants"])
-    head = "| broken cable | states |" + "".join(
+    pairs = any(isinstance(c, str) for c in summary["variants"][names[0]])
+    head = f"| broken {'cables' if pairs else 'cable'} | states |" + "".join(
         f" clean (`{n}`) | SP reached (`{n}`) | p95 [s] (`{n}`) |" for n in names
     )
     sep = "|---|---|" + "---|---|---|" * len(names)

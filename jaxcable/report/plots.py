@@ -560,6 +560,8 @@ def plot_survivability(ds, *, sel: dict | None = None, fig=None):
     summary = survivability(select(ds, sel, keep=("planning", "state", "axis")))
     names = list(summary["variants"])
     cables = list(summary["variants"][names[0]])
+    if any(isinstance(c, str) for c in cables):
+        return _plot_pair_survivability(summary, fig)
     fig, axes = _new_figure(fig, 1)
     ax = axes[0, 0]
     x = np.arange(len(cables))
@@ -587,6 +589,49 @@ def plot_survivability(ds, *, sel: dict | None = None, fig=None):
         f"{summary['study']}: survivability by broken cable ({states:,} states, 95 % Wilson)",
         fontsize=9,
     )
+    return fig
+
+
+def _plot_pair_survivability(summary: dict, fig=None):
+    r"""Survivability of two failures: per planning variant a triangle of the cable pairs
+    (first broken cable down, second across), the clean share in each cell with its Wilson
+    interval written under it; rows of one failure are left out of the triangle."""
+    from matplotlib.figure import Figure
+
+    from jaxcable.stats import wilson_interval
+
+    names = list(summary["variants"])
+    fig = fig or Figure(figsize=(6.4 * len(names), 5.6), layout="constrained")
+    _, axes = _new_figure(fig, len(names))
+    for ax, name in zip(axes.ravel(), names, strict=False):
+        rows = {k: v for k, v in summary["variants"][name].items() if isinstance(k, str)}
+        pairs = [tuple(map(int, k.split("-"))) for k in rows]
+        m = max(max(p) for p in pairs)
+        grid = np.full((m, m), np.nan)
+        for (a, b), v in zip(pairs, rows.values(), strict=True):
+            if v["states"]:
+                grid[a - 1, b - 1] = 100 * v["clean"] / v["states"]
+        im = ax.imshow(grid, vmin=0, vmax=100, cmap="RdYlGn")
+        for (a, b), v in zip(pairs, rows.values(), strict=True):
+            if not v["states"]:
+                continue
+            lo, hi = wilson_interval(v["clean"], v["states"])
+            ax.text(b - 1, a - 1, f"{grid[a - 1, b - 1]:.0f}", ha="center", va="bottom", fontsize=7)
+            ax.text(
+                b - 1, a - 1, f"[{100 * lo:.0f}, {100 * hi:.0f}]", ha="center", va="top", fontsize=5
+            )
+        ticks = np.arange(m)
+        ax.set_xticks(ticks, [str(i + 1) for i in ticks])
+        ax.set_yticks(ticks, [str(i + 1) for i in ticks])
+        ax.set_xlabel("second broken cable")
+        ax.set_ylabel("first broken cable")
+        states = sum(v["states"] for v in rows.values())
+        ax.set_title(
+            f"{summary['study']} ({name}): clean share per pair [%], {states:,} states, "
+            "95 % Wilson",
+            fontsize=8,
+        )
+        fig.colorbar(im, ax=ax, shrink=0.8, label="clean [%]")
     return fig
 
 

@@ -32,7 +32,7 @@ from jaxcable.recovery.metrics import SUMMARY_FIELDS, store_variables
 from jaxcable.recovery.rollout import simulate_batch
 from jaxcable.recovery.types import planning_settings
 from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, DTYPES, PARAM_UNITS, StudySpec
-from jaxcable.studies.states import state_coords
+from jaxcable.studies.states import failure_name, state_coords
 
 __all__ = [
     "FORMAT",
@@ -128,7 +128,9 @@ def study_layout(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES) -> R
             "a limit is violated when exceeded by more than limit_tol times its range "
             "(torques c_max - c_min, tensions and force shortfalls tau_max - tau_min)"
         ),
-        "safe_poses": {str(b + 1): np.asarray(p).tolist() for b, p in sorted(spec.sp.items())},
+        "safe_poses": {
+            failure_name(b): np.asarray(p).tolist() for b, p in sorted(spec.sp.items(), key=str)
+        },
         "planning_variants": list(spec.planning),
         "units": "SI: m, m/s, s, N, N m",
         "dtype": spec.dtype,

@@ -136,11 +136,20 @@ class StudySpec:
                 field="broken",
             )
         for b, sp in self.sp.items():
-            check_in_frame(self.robot, sp, "sp", f"the safe pose of cable {b + 1}")
-            if not bool(static_equilibrium(self.robot, np.asarray(sp, float), int(b))):
+            pair = isinstance(b, tuple)
+            name = f"cables {b[0] + 1} and {b[1] + 1}" if pair else f"cable {b + 1}"
+            if pair and m - 2 < 3:
+                raise InputError(
+                    f"broken: {m} cables with two broken leave {m - 2} live; at least 3 are needed",
+                    fix="break one cable at a time, or use a robot with 5 or more cables",
+                    field="broken",
+                )
+            check_in_frame(self.robot, sp, "sp", f"the safe pose of {name}")
+            dead = np.isin(np.arange(m), b) if pair else int(b)
+            if not bool(static_equilibrium(self.robot, np.asarray(sp, float), dead)):
                 raise InputError(
                     f"sp: {np.round(np.asarray(sp), 4).tolist()} is not in the residual static "
-                    f"workspace with cable {b + 1} broken",
+                    f"workspace with {name} broken",
                     fix="choose a safe pose inside it",
                     field="sp",
                 )
@@ -216,7 +225,8 @@ class StudySpec:
         else:
             # The states' values (as 0.3: the stores of studies of one block stay resumable).
             for f in dataclasses.fields(FailureStates):
-                add(getattr(self.states, f.name))
+                if getattr(self.states, f.name) is not None:  # one-failure stores unchanged
+                    add(getattr(self.states, f.name))
         for p in self.params:
             h.update(p.name.encode())
             add(p.values)

@@ -57,6 +57,9 @@ __all__ = [
     "FailureStates",
     "SampledStates",
     "StateColumn",
+    "PAIR_COORDS",
+    "failure_key",
+    "failure_name",
     "state_columns",
     "state_coords",
     "BLOCK_STATES",
@@ -94,7 +97,9 @@ class FailureStates:
     r"""``n`` failure states: ``r_fail (n, 3)`` [m], ``v_fail (n, 3)`` [m/s], ``t_fail (n,)``
     [s], ``broken (n,)`` (0-based), ``sp (n, 3)`` the safe pose of each state's broken cable,
     and ``in_workspace (n,)`` (False: not a state the intact robot could be in; not
-    simulated)."""
+    simulated). Studies of two failures (issue 17) add ``broken2 (n,)`` (0-based; -1: no
+    second failure), ``t_fail2 (n,)`` [s] (its time; ``t_fail`` for both at once) and
+    ``sp2 (n, 3)`` (the safe pose after it; see :class:`~jaxcable.recovery.FailureCase`)."""
 
     r_fail: np.ndarray
     v_fail: np.ndarray
@@ -102,6 +107,9 @@ class FailureStates:
     broken: np.ndarray
     sp: np.ndarray
     in_workspace: np.ndarray
+    broken2: np.ndarray | None = None
+    t_fail2: np.ndarray | None = None
+    sp2: np.ndarray | None = None
 
     def __post_init__(self):
         n = np.shape(self.t_fail)[0] if np.ndim(self.t_fail) == 1 else -1
@@ -112,15 +120,27 @@ class FailureStates:
             "broken": (n,),
             "sp": (n, 3),
             "in_workspace": (n,),
+            "broken2": (n,),
+            "t_fail2": (n,),
+            "sp2": (n, 3),
         }
+        second = [getattr(self, f) is None for f in ("broken2", "t_fail2", "sp2")]
+        if any(second) and not all(second):
+            raise InputError(
+                "broken2: a second failure needs broken2, t_fail2 and sp2 together",
+                field="broken2",
+            )
         for name, shape in shapes.items():
+            if getattr(self, name) is None:
+                continue
             value = np.asarray(getattr(self, name))
             if n < 1 or value.shape != shape:
                 raise InputError(
                     f"{name}: expected shape {shape} for {n} states, got {value.shape}",
                     field=name,
                 )
-            if name in ("r_fail", "v_fail", "t_fail", "sp") and not np.all(np.isfinite(value)):
+            floats = ("r_fail", "v_fail", "t_fail", "sp", "t_fail2", "sp2")
+            if name in floats and not np.all(np.isfinite(value)):
                 raise InputError(f"{name}: expected finite values", field=name)
         if not np.issubdtype(np.asarray(self.broken).dtype, np.integer):
             raise InputError("broken: expected 0-based integer cable indices", field="broken")
@@ -132,19 +152,33 @@ class FailureStates:
         return int(np.shape(self.t_fail)[0])
 
     @property
+    def two_failures(self) -> bool:
+        """Whether the states carry a second failure (``broken2``, ``t_fail2``, ``sp2``)."""
+        return self.broken2 is not None
+
+    @property
     def latest_failure(self) -> float:
-        """The latest failure time [s]."""
-        return float(np.max(self.t_fail))
+        """The latest failure time [s] (the second failures' included)."""
+        t = np.max(self.t_fail)
+        return float(t if self.broken2 is None else max(t, np.max(self.t_fail2)))
 
     @property
     def cables(self) -> np.ndarray:
-        """The broken cables the states take (0-based)."""
-        return np.unique(np.asarray(self.broken))
+        """The broken cables the states take (0-based; second failures included)."""
+        b = np.asarray(self.broken)
+        if self.broken2 is not None:
+            b = np.concatenate([b, np.asarray(self.broken2)[np.asarray(self.broken2) >= 0]])
+        return np.unique(b)
 
     def take(self, idx) -> FailureStates:
         """The states at indices ``idx``."""
         return FailureStates(
-            **{f.name: np.asarray(getattr(self, f.name))[idx] for f in dataclasses.fields(self)}
+            **{
+                f.name: None
+                if getattr(self, f.name) is None
+                else np.asarray(getattr(self, f.name))[idx]
+                for f in dataclasses.fields(self)
+            }
         )
 
     def cases(self, dtype=None) -> FailureCase:
@@ -153,12 +187,16 @@ class FailureStates:
         import jax.numpy as jnp
 
         dtype = dtype or jnp.result_type(float)
+        two = self.broken2 is not None
         return FailureCase(
             r_fail=jnp.asarray(self.r_fail, dtype),
             v_fail=jnp.asarray(self.v_fail, dtype),
             t_fail=jnp.asarray(self.t_fail, dtype),
             sp=jnp.asarray(self.sp, dtype),
             broken=jnp.asarray(self.broken, jnp.int32),
+            broken2=jnp.asarray(self.broken2, jnp.int32) if two else None,
+            t_fail2=jnp.asarray(self.t_fail2, dtype) if two else None,
+            sp2=jnp.asarray(self.sp2, dtype) if two else None,
         )
 
 
@@ -246,6 +284,52 @@ def _sp_per_state(sp_of: dict, broken) -> np.ndarray:
     return sp
 
 
+def failure_key(entry):
+    r"""A broken set as a key of ``sp_of``: a cable index (one failure) or a pair ``(a, b)``
+    (two: ``a`` first, ``b`` at the same time or later)."""
+    if isinstance(entry, (tuple, list, np.ndarray)):
+        return tuple(int(x) for x in entry)
+    return int(entry)
+
+
+def failure_name(key) -> str:
+    """A broken set as files and tables name it, 1-based: ``"3"`` or ``"1-2"``."""
+    key = failure_key(key)
+    return str(key + 1) if isinstance(key, int) else f"{key[0] + 1}-{key[1] + 1}"
+
+
+def _failure_columns(sets, which, delay, t_fail, sp_of) -> dict[str, np.ndarray]:
+    r"""The broken-set columns of states drawing set ``which`` of ``sets`` (indices), with the
+    second failure ``delay`` [s] after the first (pairs only; None: one-failure states): the
+    first cable, its SP and, with pairs, ``broken2``, ``t_fail2`` and ``sp2``. A pair's SP is
+    that of the pair when both fail at once, else its first cable's until the second fails."""
+    keys = [failure_key(e) for e in sets]
+    n = len(which)
+    first = np.array([k if isinstance(k, int) else k[0] for k in keys], np.int64)[which]
+    if not any(isinstance(k, tuple) for k in keys):
+        return {"broken": first, "sp": _sp_per_state(sp_of, first)}
+    second = np.array([-1 if isinstance(k, int) else k[1] for k in keys], np.int64)[which]
+    delay = np.zeros(n) if delay is None else np.where(second >= 0, delay, 0.0)
+    sp, sp2 = np.zeros((n, 3)), np.zeros((n, 3))
+    for i, k in enumerate(keys):
+        rows = which == i
+        if isinstance(k, int):
+            sp[rows] = sp2[rows] = sp_of[k]
+            continue
+        sp2[rows] = sp_of[k]
+        later = rows & (delay > 0)
+        sp[rows & ~later] = sp_of[k]
+        if later.any():
+            sp[later] = sp_of[k[0]]
+    return {
+        "broken": first,
+        "sp": sp,
+        "broken2": second,
+        "t_fail2": np.asarray(t_fail, float) + delay,
+        "sp2": sp2,
+    }
+
+
 def in_nominal_workspace(robot: CableRobot, r, v) -> np.ndarray:
     r"""Whether the intact robot can be at ``r`` moving at ``v`` on its nominal straight line
     (zero acceleration) with tensions within ``[tau_min, tau_max]`` and torques (eq. 7, which
@@ -272,8 +356,12 @@ class StateSampling:
             the safe pose of the state's broken cable; zero velocity where ``r_fail`` is the
             SP) or fixed vectors ``(k, 3)`` (normalised).
         time: failure time range or levels [s].
-        broken: the broken cables (0-based); states cycle through them (quasi, random) or take
+        broken: the broken sets (0-based): a cable index each, or a pair ``(a, b)`` of two
+            broken cables (``a`` first); states cycle through them (quasi, random) or take
             each (grid).
+        second_delay: with pairs, the time from the first failure to the second [s] (the
+            study dimension ``second_failure_time``; None: both at once). A ninth uniform
+            (quasi, random) or a last grid axis.
         sampling: ``"quasi"``, ``"random"`` or ``"grid"``; count: states for quasi / random;
             seed: the seed of the random shift / the random numbers.
         region: ``"workspace"`` (the nominal workspace within the box) or ``"box"``.
@@ -290,8 +378,31 @@ class StateSampling:
     count: int = 1000
     seed: int = 0
     region: str = "workspace"
+    second_delay: Interval | Levels | None = None
 
     def __post_init__(self):
+        object.__setattr__(self, "broken", tuple(failure_key(b) for b in self.broken))
+        for b in self.broken:
+            if isinstance(b, tuple) and (len(b) != 2 or b[0] == b[1]):
+                raise InputError(
+                    f"broken: a pair of broken cables needs two different cables, got "
+                    f"{[x + 1 for x in b]} (1-based)",
+                    field="broken",
+                )
+        if self.second_delay is not None and not self.has_pairs:
+            raise InputError(
+                "second_failure_time: a second failure needs pairs of broken cables, e.g. "
+                "broken = [[1, 2]]",
+                field="second_failure_time",
+            )
+        if self.second_delay is not None:
+            d = self.second_delay
+            lows = d.levels() if isinstance(d, Levels) else [d.lo]
+            if np.min(lows) < 0:
+                raise InputError(
+                    "second_failure_time: expected non-negative times after the first failure [s]",
+                    field="second_failure_time",
+                )
         if self.sampling not in SAMPLINGS:
             raise InputError(
                 f"sampling: expected one of {SAMPLINGS}, got {self.sampling!r}", field="sampling"
@@ -345,14 +456,32 @@ class StateSampling:
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
         return d[np.minimum((u1 * len(d)).astype(int), len(d) - 1)]
 
+    def needed_poses(self) -> list:
+        """The keys of the safe poses the states need: every broken set, and with a later
+        second failure the first cable of every pair."""
+        keys = [failure_key(b) for b in self.broken]
+        if self.second_delay is not None:
+            keys += [k[0] for k in keys if isinstance(k, tuple)]
+        return list(dict.fromkeys(keys))
+
+    @property
+    def has_pairs(self) -> bool:
+        """Whether some broken set is a pair (the states carry a second failure)."""
+        return any(isinstance(failure_key(b), tuple) for b in self.broken)
+
+    @property
+    def dims(self) -> int:
+        """Uniforms per state: 8, and a ninth for the second failure's time."""
+        return 8 if self.second_delay is None else 9
+
     def _from_uniform(self, u: np.ndarray, sp_of: dict) -> dict[str, np.ndarray]:
         r = np.stack([self.x.sample(u[:, 0]), self.y.sample(u[:, 1]), self.z.sample(u[:, 2])], -1)
-        broken = np.asarray(self.broken)[
-            np.minimum((u[:, 7] * len(self.broken)).astype(int), len(self.broken) - 1)
-        ]
-        sp = _sp_per_state(sp_of, broken)
-        v = self.speed.sample(u[:, 3])[:, None] * self._directions(u[:, 4], u[:, 5], r, sp)
-        return {"r_fail": r, "v_fail": v, "t_fail": self.time.sample(u[:, 6]), "broken": broken}
+        which = np.minimum((u[:, 7] * len(self.broken)).astype(int), len(self.broken) - 1)
+        t = self.time.sample(u[:, 6])
+        delay = None if self.second_delay is None else self.second_delay.sample(u[:, 8])
+        cols = _failure_columns(self.broken, which, delay, t, sp_of)
+        v = self.speed.sample(u[:, 3])[:, None] * self._directions(u[:, 4], u[:, 5], r, cols["sp"])
+        return {"r_fail": r, "v_fail": v, "t_fail": t, **cols}
 
     def _grid_axes(self) -> tuple[list[np.ndarray], np.ndarray, bool]:
         """The grid's axes (C order: cable, z, y, x, speed, direction, time), its unit
@@ -370,7 +499,7 @@ class StateSampling:
             dirs = np.asarray(self.direction, float)
             dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
         axes = [
-            np.asarray(self.broken),
+            np.arange(len(self.broken)),  # the broken set (its index)
             self.z.levels(),
             self.y.levels(),
             self.x.levels(),
@@ -378,17 +507,19 @@ class StateSampling:
             np.arange(len(dirs)),
             self.time.levels(),
         ]
+        if self.second_delay is not None:
+            axes.append(self.second_delay.levels())
         return axes, dirs, to_sp
 
     def _grid(self, sp_of: dict, start: int, stop: int) -> dict[str, np.ndarray]:
         """Rows ``[start, stop)`` of the grid: the product of the levels in C order."""
         axes, dirs, to_sp = self._grid_axes()
         idx = np.unravel_index(np.arange(start, stop), [len(a) for a in axes])
-        b, z, y, x, s, di, t = (a[i] for a, i in zip(axes, idx, strict=True))
+        b, z, y, x, s, di, t, *delay = (a[i] for a, i in zip(axes, idx, strict=True))
         r = np.stack([x, y, z], -1)
-        b = b.astype(int)
-        d = towards(r, _sp_per_state(sp_of, b)) if to_sp else dirs[di.astype(int)]
-        return {"r_fail": r, "v_fail": s[:, None] * d, "t_fail": t, "broken": b}
+        cols = _failure_columns(self.broken, b.astype(int), delay[0] if delay else None, t, sp_of)
+        d = towards(r, cols["sp"]) if to_sp else dirs[di.astype(int)]
+        return {"r_fail": r, "v_fail": s[:, None] * d, "t_fail": t, **cols}
 
     @property
     def n_states(self) -> int:
@@ -401,13 +532,14 @@ class StateSampling:
     def _uniforms(self, block: int, start: int, size: int) -> np.ndarray:
         r"""``(size, 8)`` uniforms of candidates ``start ..`` of ``block``'s stream (block 0:
         the stream of 0.3, whose candidate ``k`` is row ``k`` of a box study)."""
+        k = self.dims
         if self.sampling == "quasi":
-            return quasi_random(size, 8, self.seed, start, block=block)
+            return quasi_random(size, k, self.seed, start, block=block)
         # One float64 takes one PCG64 output: candidate k starts 8 k outputs in.
         key = np.random.SeedSequence([self.seed, 0], spawn_key=(block,) if block else ())
         gen = np.random.Generator(np.random.PCG64(key))
-        gen.bit_generator.advance(8 * start)
-        return gen.random((size, 8))
+        gen.bit_generator.advance(k * start)
+        return gen.random((size, k))
 
     def lazy(self, robot: CableRobot, sp_of: dict[int, np.ndarray]) -> SampledStates:
         r"""The states for ``robot``, made on demand (:class:`SampledStates`, rows from the
@@ -440,15 +572,16 @@ class SampledStates:
     def __post_init__(self):
         import jax
 
-        missing = sorted(set(self.sampling.broken) - set(self.sp_of))
+        sp_of = {failure_key(b): np.asarray(p, float) for b, p in self.sp_of.items()}
+        missing = sorted(set(self.sampling.needed_poses()) - set(sp_of), key=str)
         if missing:
+            names = [b + 1 if isinstance(b, int) else [x + 1 for x in b] for b in missing]
             raise InputError(
-                f"sp: no safe pose for broken cable(s) {[b + 1 for b in missing]} (1-based)",
+                f"sp: no safe pose for broken cable(s) {names} (1-based)",
                 field="sp",
             )
         if self.sampling.sampling == "grid":
             self.sampling._grid_axes()  # a grid's direction rule, checked now
-        sp_of = {int(b): np.asarray(p, float) for b, p in self.sp_of.items()}
         object.__setattr__(self, "sp_of", sp_of)
         # Host arrays: the robot travels to workers as NumPy (see jaxcable.runs.results).
         object.__setattr__(self, "robot", jax.tree_util.tree_map(np.asarray, self.robot))
@@ -479,14 +612,25 @@ class SampledStates:
 
     @property
     def latest_failure(self) -> float:
-        """The latest failure time the sampling can give [s] (its time range's maximum)."""
-        t = self.sampling.time
-        return float(np.max(t.levels())) if isinstance(t, Levels) else float(t.hi)
+        """The latest failure time the sampling can give [s] (its time range's maximum, plus
+        the latest second failure's delay)."""
+
+        def top(q):
+            return float(np.max(q.levels())) if isinstance(q, Levels) else float(q.hi)
+
+        d = self.sampling.second_delay
+        return top(self.sampling.time) + (0.0 if d is None else top(d))
+
+    @property
+    def two_failures(self) -> bool:
+        """Whether the states carry a second failure (some broken set is a pair)."""
+        return self.sampling.has_pairs
 
     @property
     def cables(self) -> np.ndarray:
-        """The broken cables the states take (0-based)."""
-        return np.asarray(self.sampling.broken)
+        """The broken cables the states take (0-based; both of every pair)."""
+        keys = [failure_key(b) for b in self.sampling.broken]
+        return np.unique([c for k in keys for c in ((k,) if isinstance(k, int) else k)])
 
     #: Blocks kept (a chunk may straddle two; the engine looks one chunk ahead).
     _KEEP = 3
@@ -509,15 +653,16 @@ class SampledStates:
         else:
             vals = self._accepted(b, hi - lo)
             ok = None
-        broken = np.asarray(vals["broken"], np.int64)
         block = {
             "r_fail": vals["r_fail"],
             "v_fail": vals["v_fail"],
             "t_fail": np.asarray(vals["t_fail"], float),
-            "broken": broken,
-            "sp": _sp_per_state(self.sp_of, broken),
+            "broken": np.asarray(vals["broken"], np.int64),
+            "sp": vals["sp"],
             "in_workspace": np.ones(hi - lo, bool) if ok is None else ok,
         }
+        if "broken2" in vals:
+            block.update({k: vals[k] for k in ("broken2", "t_fail2", "sp2")})
         with self._lock:
             self._blocks[b] = block
             while len(self._blocks) > self._KEEP:
@@ -581,7 +726,7 @@ class SampledStates:
                     out[name] = np.empty((len(idx), *arr.shape[1:]), arr.dtype)
                 out[name][sel] = arr[local]
         if not out:  # no rows: FailureStates says so
-            return FailureStates(**{k: np.zeros((0,)) for k in _FIELDS})
+            return FailureStates(**{k: np.zeros((0,)) for k in _FIELDS[:6]})
         return FailureStates(**out)
 
     def rows(self, start: int, stop: int) -> FailureStates:
@@ -615,6 +760,18 @@ class SampledStates:
         return self.table().sp
 
     @property
+    def broken2(self) -> np.ndarray | None:
+        return self.table().broken2 if self.two_failures else None
+
+    @property
+    def t_fail2(self) -> np.ndarray | None:
+        return self.table().t_fail2 if self.two_failures else None
+
+    @property
+    def sp2(self) -> np.ndarray | None:
+        return self.table().sp2 if self.two_failures else None
+
+    @property
     def in_workspace(self) -> np.ndarray:
         if self.sampling.sampling != "grid" or self.sampling.region == "box":
             return np.broadcast_to(np.True_, (self.n,))
@@ -640,16 +797,18 @@ class SampledStates:
             "scheme": _SCHEME,
             **{k: quantity(getattr(smp, k)) for k in ("x", "y", "z", "speed", "time")},
             "direction": direction,
-            "broken": [int(b) for b in smp.broken],
+            "broken": [b if isinstance(b, int) else list(b) for b in smp.broken],
             "sampling": smp.sampling,
             "count": int(smp.count),
             "seed": int(smp.seed),
             "region": smp.region,
             "n": self.n,
         }
+        if smp.second_delay is not None:
+            definition["second_delay"] = quantity(smp.second_delay)
         h, add = array_hasher()
         h.update(json.dumps(definition, sort_keys=True).encode())
-        for b in sorted(self.sp_of):
+        for b in sorted(self.sp_of, key=str):
             h.update(str(b).encode())
             add(self.sp_of[b])
         if self.robot is not None:
@@ -690,6 +849,33 @@ STATE_COORDS = {
 }
 
 
+#: The coordinates of a study of two failures (after :data:`STATE_COORDS`).
+PAIR_COORDS = {
+    "broken2": (
+        ("state",),
+        np.dtype(np.int32),
+        0,
+        {"long_name": "second broken cable (1-based; 0: none)"},
+    ),
+    "t_fail2": (
+        ("state",),
+        np.dtype(float),
+        np.nan,
+        {"units": "s", "long_name": "second failure time"},
+    ),
+    "sp2": (
+        ("state", "axis"),
+        np.dtype(float),
+        np.nan,
+        {"units": "m", "long_name": "safe pose after the second failure"},
+    ),
+}
+
+
+def _coords_of(states) -> dict:
+    return {**STATE_COORDS, **(PAIR_COORDS if states.two_failures else {})}
+
+
 def state_columns(states, start: int, stop: int) -> dict[str, np.ndarray]:
     r"""The per-state coordinates (:data:`STATE_COORDS`) of rows ``[start, stop)`` of
     ``states`` (:class:`FailureStates` or :class:`SampledStates`), as a store holds them:
@@ -698,7 +884,7 @@ def state_columns(states, start: int, stop: int) -> dict[str, np.ndarray]:
         st = states.rows(start, stop)
     else:
         st = states.take(slice(start, stop))
-    return {
+    out = {
         "state": np.arange(start, stop, dtype=np.int64),
         "r_fail": np.asarray(st.r_fail, float),
         "v_fail": np.asarray(st.v_fail, float),
@@ -707,6 +893,13 @@ def state_columns(states, start: int, stop: int) -> dict[str, np.ndarray]:
         "sp": np.asarray(st.sp, float),
         "in_workspace": np.asarray(st.in_workspace, bool),
     }
+    if states.two_failures:
+        n = stop - start
+        b2 = np.full(n, -1) if st.broken2 is None else np.asarray(st.broken2)
+        out["broken2"] = b2.astype(np.int32) + 1
+        out["t_fail2"] = np.asarray(st.t_fail if st.t_fail2 is None else st.t_fail2, float)
+        out["sp2"] = np.asarray(st.sp if st.sp2 is None else st.sp2, float)
+    return out
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -720,15 +913,15 @@ class StateColumn:
 
     @property
     def dims(self) -> tuple[str, ...]:
-        return STATE_COORDS[self.name][0]
+        return _coords_of(self.states)[self.name][0]
 
     @property
     def dtype(self) -> np.dtype:
-        return STATE_COORDS[self.name][1]
+        return _coords_of(self.states)[self.name][1]
 
     @property
     def fill(self):
-        return STATE_COORDS[self.name][2]
+        return _coords_of(self.states)[self.name][2]
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -756,7 +949,7 @@ def state_coords(states) -> dict[str, tuple]:
     chunk, never made whole)."""
     coords = {}
     whole = None if isinstance(states, SampledStates) else state_columns(states, 0, states.n)
-    for name, (dims, _, _, attrs) in STATE_COORDS.items():
+    for name, (dims, _, _, attrs) in _coords_of(states).items():
         values = StateColumn(states, name) if whole is None else whole[name]
         coords[name] = (dims, values, dict(attrs))
         if name == "state":
