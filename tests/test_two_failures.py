@@ -241,12 +241,43 @@ def test_second_failure_times_and_safe_poses_of_sampled_pairs(tmp_path):
     np.testing.assert_allclose(st.sp2[pair], np.broadcast_to(SP_PAIR, st.sp2[pair].shape))
     np.testing.assert_array_equal(st.sp2[~pair], st.sp[~pair])
     assert set(spec.sp) == {1, (0, 5), 0}  # the first cable's SP is needed too
-    # Every pair: 28 sets; the same states from the same file (index-addressable rows).
-    spec = _load(tmp_path, _study_text('"pairs"'))
-    assert len(spec.states.sampling.broken) == 28
-    np.testing.assert_array_equal(
-        spec.states.rows(10, 20).broken2, spec.states.table().broken2[10:20]
+    # The same states from rows alone (index-addressable, as a chunk makes its own).
+    rows = spec.states.rows(10, 20)
+    for name in ("broken", "broken2", "t_fail2", "sp", "sp2"):
+        np.testing.assert_array_equal(getattr(rows, name), getattr(st, name)[10:20])
+
+
+def test_every_pair_and_a_grid_of_second_failure_times():
+    """``broken = "pairs"`` is every pair ``a < b``; a grid takes the second failure's times
+    as its last axis (the first cable's SP until then, the pair's after)."""
+    from jaxcable.io.study_file import _broken_sets
+    from jaxcable.io.toml import Source
+    from jaxcable.studies.states import Interval, Levels, StateSampling
+
+    pairs = _broken_sets("pairs", Source("t.toml"), 8)
+    assert len(pairs) == 28 and pairs[0] == [1, 2] and pairs[-1] == [7, 8]
+    smp = StateSampling(
+        x=Levels((0.8, 1.2)),
+        y=Levels((1.0,)),
+        z=Levels((1.0,)),
+        speed=Levels((0.0,)),
+        direction=np.array([[1.0, 0.0, 0.0]]),
+        time=Levels((0.3,)),
+        broken=((0, 5), 2),
+        sampling="grid",
+        region="box",
+        second_delay=Interval(0.0, 0.5, num=3),
     )
+    sp_of = {(0, 5): SP_PAIR, 0: SP_FIRST, 2: np.array([1.0, 1.0, 1.0])}
+    st = smp.generate(ROBOT, sp_of)
+    assert st.n == 2 * 2 * 3  # sets x x-levels x delays
+    delay = st.t_fail2 - st.t_fail
+    pair = st.broken2 == 5
+    np.testing.assert_allclose(np.unique(delay[pair]), [0.0, 0.25, 0.5])
+    np.testing.assert_array_equal(delay[~pair], 0.0)
+    np.testing.assert_allclose(st.sp[pair & (delay == 0)], np.broadcast_to(SP_PAIR, (2, 3)))
+    np.testing.assert_allclose(st.sp[pair & (delay > 0)], np.broadcast_to(SP_FIRST, (4, 3)))
+    np.testing.assert_allclose(st.sp2[pair], np.broadcast_to(SP_PAIR, (6, 3)))
 
 
 @pytest.mark.parametrize(
