@@ -134,6 +134,14 @@ def test_a_second_failure_during_the_recovery_restarts_the_strategy(runs, study)
     assert float(s.strategy_time_s) > T_FAIL2 - T_FAIL
     assert T_FAIL2 - T_FAIL < float(s.recovery_time_s) <= float(s.strategy_time_s) + 0.05
     assert 0.0 <= float(s.connecting_path_s) < 0.2
+    # The final position error and speed are those at the start of the second hold (the end
+    # of the restarted strategy), not of the first.
+    k = np.flatnonzero(after & (ph == Phase.HOLD))[0]
+    r, v = np.asarray(traj.r)[k], np.asarray(traj.v)[k]
+    np.testing.assert_allclose(
+        float(s.final_position_error_m), np.linalg.norm(r - SP_PAIR), atol=1e-12
+    )
+    np.testing.assert_allclose(float(s.final_speed_m_s), np.linalg.norm(v), atol=1e-12)
 
 
 def test_no_second_failure_in_a_two_failure_batch_is_the_one_failure_rollout(runs, study):
@@ -192,6 +200,11 @@ def test_pair_study_through_the_cli(study, runs, tmp_path):
     path = tmp_path / "pairs.png"
     plot_survivability(ds).savefig(path, dpi=80)
     assert path.stat().st_size > 10_000
+    from jaxcable.errors import PlotError
+    from jaxcable.report.plots import plot_study_maps
+
+    with pytest.raises(PlotError, match="draw --var survivability"):
+        plot_study_maps(ds)  # per broken cable: pairs would be pooled by their first cable
 
 
 def _study_text(broken, extra=""):
@@ -241,6 +254,10 @@ def test_second_failure_times_and_safe_poses_of_sampled_pairs(tmp_path):
     np.testing.assert_allclose(st.sp2[pair], np.broadcast_to(SP_PAIR, st.sp2[pair].shape))
     np.testing.assert_array_equal(st.sp2[~pair], st.sp[~pair])
     assert set(spec.sp) == {1, (0, 5), 0}  # the first cable's SP is needed too
+    from jaxcable.io.design_file import SensitivityFile
+
+    with pytest.raises(InputError, match="sensitivity study takes one broken cable"):
+        SensitivityFile(spec, None)  # its limit metrics are per broken cable
     # The same states from rows alone (index-addressable, as a chunk makes its own).
     rows = spec.states.rows(10, 20)
     for name in ("broken", "broken2", "t_fail2", "sp", "sp2"):

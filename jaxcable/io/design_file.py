@@ -63,6 +63,15 @@ class SensitivityFile:
     h: float = 1e-5
     weights: CostWeights = DEFAULT_WEIGHTS
 
+    def __post_init__(self):
+        if self.study.states.two_failures:  # its limit metrics are those of one broken cable
+            raise InputError(
+                "states.broken: the sensitivity study takes one broken cable per state; this "
+                "study breaks pairs",
+                fix="use single cables (states.broken = [1, 2, ...])",
+                field="broken",
+            )
+
 
 def _split(data: dict, own: tuple[str, ...]) -> tuple[dict, dict]:
     rest = {k: v for k, v in data.items() if k not in own}

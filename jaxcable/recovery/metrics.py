@@ -618,6 +618,20 @@ def accumulate(acc: dict, obs: dict, bucket, counted) -> dict:
     return out
 
 
+def reset_latches(acc: dict, on) -> dict:
+    r"""The packed accumulators with every ``latch`` row unset where ``on`` (one sample): a
+    strategy that starts again (a second failure) is judged at the end of its new run."""
+    out = dict(acc)
+    for g, rows in GROUPS.items():
+        if rows[0].reduce == "latch":
+            a = acc[g]
+            unset = (
+                jnp.full_like(a, jnp.nan) if jnp.issubdtype(a.dtype, jnp.floating) else a & False
+            )
+            out[g] = jnp.where(on, unset, a)
+    return out
+
+
 def _unset_value(a):
     return jnp.full_like(a, jnp.nan) if jnp.issubdtype(a.dtype, jnp.floating) else a
 

@@ -72,6 +72,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxcable.batching import default_block, masked_map
+from jaxcable.errors import InputError
 from jaxcable.limits.api import limits_kernel
 from jaxcable.model.kinematics import direct_kinematics, unit_vectors
 from jaxcable.model.robot import CableRobot, motor_speed, torque_bounds
@@ -89,7 +90,14 @@ from jaxcable.model.vectors import (
     weighted_gram,
 )
 from jaxcable.recovery.connecting import Connect, connect_iterative, connect_lp, moving_frame
-from jaxcable.recovery.metrics import Summary, accumulate, init_accumulators, summary_from, unpack
+from jaxcable.recovery.metrics import (
+    Summary,
+    accumulate,
+    init_accumulators,
+    reset_latches,
+    summary_from,
+    unpack,
+)
 from jaxcable.recovery.planner import (
     LineState,
     LineStep,
@@ -232,6 +240,7 @@ class Carry(NamedTuple):
     timeout: jax.Array
     since_retight: jax.Array  # control steps since the last re-tightening
     acc: dict  # the metric accumulators (jaxcable.recovery.metrics)
+    seen2: jax.Array  # a second failure has been detected (the strategy restarted)
 
 
 class Sensed(NamedTuple):
@@ -258,6 +267,7 @@ class Transition(NamedTuple):
     exhausted: jax.Array  # the replan budget ran out at this step
     to_hold: jax.Array  # the strategy ends at this step
     in_line: jax.Array  # the line's state is live (its limits are recorded)
+    restart: jax.Array  # a second failure was detected at this step: the strategy restarted
 
 
 class Command(NamedTuple):
@@ -391,6 +401,7 @@ def _init(robot, case: FailureCase, settings: Settings):
         timeout=jnp.zeros((), bool),
         since_retight=jnp.asarray(1 << 20, jnp.int32),
         acc=init_accumulators(dtype),
+        seen2=jnp.zeros((), bool),
     )
     return carry, l0
 
@@ -412,8 +423,10 @@ def sense(ctx: StepContext, case, l0, carry: Carry) -> Sensed:
     phase = jnp.where((carry.phase == Phase.NOMINAL) & detected, Phase.CONNECTING, carry.phase)
     # A second failure detected in this step: the strategy starts again from the new live set
     # (a connecting path, then a line to ``sp2``), whatever phase it was in.
+    # (A flag in the carry, not a comparison with t - dt: that can differ by an ulp from the
+    # previous step's time, and the restart must fire exactly once.)
     seen2 = _second_seen(case, t, delay)
-    restart = seen2 & ~_second_seen(case, t - ctx.dt, delay)
+    restart = seen2 & ~carry.seen2
     phase = jnp.where(restart, Phase.CONNECTING, phase)
     sp = safe_pose_at(case, t, delay)
     _, _, _, v_perp = moving_frame(r_est, v_est, sp)
@@ -536,6 +549,7 @@ def transition(ctx: StepContext, carry: Carry, s: Sensed, lo: LineStep) -> Trans
         exhausted=exhausted,
         to_hold=to_hold,
         in_line=in_line,
+        restart=s.restart,
     )
 
 
@@ -784,7 +798,10 @@ def update_metrics(ctx: StepContext, case, carry: Carry, tr: Transition, lo, cn,
     since = jnp.where(pl.retight, 0, jnp.minimum(carry.since_retight + 1, 1 << 20))
     in_window = since * ctx.dt < RETIGHT_WINDOW_S
     obs = observe(ctx, case, tr, lo, cn, cmd, pl, in_window)
-    acc = accumulate(carry.acc, obs, phase_bucket(tr.phase), ctx.t >= case.t_fail)
+    acc = carry.acc
+    if case.broken2 is not None:  # a restarted strategy is judged where its new run ends
+        acc = reset_latches(acc, tr.restart)
+    acc = accumulate(acc, obs, phase_bucket(tr.phase), ctx.t >= case.t_fail)
     return acc, since
 
 
@@ -794,11 +811,11 @@ def finalize(case, settings: Settings, last: Carry) -> Summary:
     acc = unpack(last.acc)
     delay = settings.detection_delay
     # A second failure within the run restarted the strategy: it is judged from its detection.
-    seen2 = _second_seen(case, settings.duration, delay)
+    seen2 = last.seen2
     t_detect = (
         case.t_fail if case.t_fail2 is None else jnp.where(seen2, case.t_fail2, case.t_fail)
     ) + delay
-    sp = safe_pose_at(case, settings.duration, delay)
+    sp = case.sp if case.sp2 is None else jnp.where(seen2, case.sp2, case.sp)
     nan = jnp.asarray(jnp.nan, acc["final_position_error_m"].dtype)
     unfinished = last.phase != Phase.HOLD
     reached = (
@@ -873,6 +890,7 @@ def _step(robot, settings, block, cases, l0, carry: Carry, k, record: bool):
         timeout=carry.timeout | (sensed.timeout & sensed.end_connect),
         since_retight=since,
         acc=acc,
+        seen2=carry.seen2 | sensed.restart,
     )
     if not record:
         return new, None
@@ -913,6 +931,13 @@ def rollout(
     default from the batch size). Jitted; ``jax.grad`` / ``jax.jacfwd`` go through it.
     """
     cases = _as_batch(robot, cases)
+    if cases.broken2 is not None and robot.n_cables < 5:  # shapes are static: before tracing
+        raise InputError(
+            f"broken2: {robot.n_cables} cables with two broken leave {robot.n_cables - 2} "
+            "live; at least 3 are needed",
+            fix="break one cable only, or use a robot with 5 or more cables",
+            field="broken2",
+        )
     batch = cases.broken.shape[0]
     block = default_block(batch) if block is None else int(block)
     # Inside, the batch axis is last (BATCH): move it there once, and back at the end.

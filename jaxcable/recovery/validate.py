@@ -63,11 +63,17 @@ def check_case(robot: CableRobot, case: FailureCase, settings: Settings | None =
             f"broken: expected a 0-based cable index in [0, {m - 1}], got {broken.tolist()}",
             field="broken",
         )
-    if case.broken2 is not None:  # the live set first: it decides which SP can hold
+    second = case.broken2 is not None and np.asarray(case.broken2).tolist() != -1
+    at_once = second and (
+        case.t_fail2 is None or float(np.asarray(case.t_fail2)) == float(np.asarray(case.t_fail))
+    )
+    if second:  # the live set first: it decides which SP can hold
         _check_second(robot, case, settings)
     check_in_frame(robot, case.r_fail, "r_fail", "the failure position")
     check_in_frame(robot, case.sp, "sp", "the safe pose")
-    if not bool(static_equilibrium(robot, np.asarray(case.sp), int(broken))):
+    # Both at once: ``sp`` is the pair's SP (checked with the pair); one cable more may not
+    # hold it (each live cable pulls at least tau_min).
+    if not at_once and not bool(static_equilibrium(robot, np.asarray(case.sp), int(broken))):
         raise InputError(
             f"sp: {np.round(np.asarray(case.sp), 4).tolist()} is not in the residual static "
             f"workspace with cable {int(broken) + 1} broken (no tensions within "
@@ -115,9 +121,9 @@ def _check_second(robot: CableRobot, case: FailureCase, settings: Settings | Non
             field=field,
         )
     t2 = float(case.t_fail if case.t_fail2 is None else case.t_fail2)
-    if settings is not None and not settings.duration > t2:
+    if settings is not None and not settings.duration > t2 + settings.detection_delay:
         raise InputError(
             f"duration: the simulation ({settings.duration:g} s) must last longer than the "
-            f"second failure ({t2:g} s)",
+            f"second failure's detection ({t2:g} s + {settings.detection_delay:g} s)",
             field="duration",
         )

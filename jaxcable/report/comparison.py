@@ -416,7 +416,7 @@ def study_summary(ds) -> dict:
     names = [str(p) for p in ds["planning"].values]
     sim = np.asarray(ds.simulated.isel(planning=0).values, bool)
     speed = np.linalg.norm(np.asarray(ds.v_fail.values), axis=1)[sim]
-    broken = np.asarray(ds.broken.values)[sim]
+    broken = failure_keys(ds)[sim]
     dt = 1.0 / float(decode_attr(ds.attrs, "settings").get("rate", 1000.0))
     c_range = _robot_torque_range(ds)
 
@@ -480,8 +480,8 @@ def study_summary(ds) -> dict:
             "excess_p95": _q(excess, 0.95),
             "phases": phases,
             "by_cable": {
-                int(c): (int(lost[broken == c].sum()), int((broken == c).sum()))
-                for c in sorted(set(broken))
+                c: (int(lost[broken == c].sum()), int((broken == c).sum()))
+                for c in sorted(set(broken), key=lambda k: (isinstance(k, str), str(k)))
             },
             "by_speed": [
                 (lo, hi, int(lost[band].sum()), int(band.sum()))
@@ -576,7 +576,10 @@ def study_markdown(
                 f"| {label} | {pct_of(ph['saturated'], k)} | {num(ph['excess_p50'])} / "
                 f"{num(ph['excess_p95'])} | {num(ph['ms_p50'], 0)} / {num(ph['ms_p95'], 0)} |\n"
             )
-        cables = ", ".join(f"cable {c}: {pct_of(a, b)}" for c, (a, b) in prev["by_cable"].items())
+        cables = ", ".join(
+            f"cable{'s' if isinstance(c, str) else ''} {c}: {pct_of(a, b)}"
+            for c, (a, b) in prev["by_cable"].items()
+        )
         speeds = ", ".join(
             f"{lo:.2f}-{min(hi, 1.0):.2f} m/s: {pct_of(a, b)}" for lo, hi, a, b in prev["by_speed"]
         )
@@ -635,6 +638,19 @@ def headline_markdown(summary: dict) -> str:
     )
 
 
+def failure_keys(ds) -> np.ndarray:
+    r"""Each state's broken set (object array): its cable (1-based ``int``) or, in a study of
+    two failures, ``"a-b"`` for a pair (``a`` fails first)."""
+    broken = np.asarray(ds.broken.values)
+    keys = np.empty(broken.shape, dtype=object)
+    keys[:] = [int(a) for a in broken]
+    if "broken2" in ds.coords:
+        second = np.asarray(ds.broken2.values)
+        pair = second > 0
+        keys[pair] = [f"{a}-{b}" for a, b in zip(broken[pair], second[pair], strict=True)]
+    return keys
+
+
 def survivability(ds) -> dict:
     r"""A robot's survivability from a failure study: per planning variant and per broken
     cable (1-based, as in the study's ``broken`` coordinate; with two failures, per pair
@@ -646,16 +662,7 @@ def survivability(ds) -> dict:
     left out."""
     names = [str(p) for p in ds["planning"].values]
     sim = np.asarray(ds.simulated.isel(planning=0).values, bool)
-    broken = np.asarray(ds.broken.values)
-    keys = broken.astype(object)
-    if "broken2" in ds.coords:  # two failures: a pair is "a-b" (a fails first)
-        second = np.asarray(ds.broken2.values)
-        pair = second > 0
-        keys[pair] = [f"{a}-{b}" for a, b in zip(broken[pair], second[pair], strict=True)]
-        keys[~pair] = [int(a) for a in broken[~pair]]
-    else:
-        keys = [int(a) for a in broken]
-    keys = np.asarray(keys, dtype=object)
+    keys = failure_keys(ds)
     order = list(dict.fromkeys(k for k, ok in zip(keys, sim, strict=True) if ok))
     order.sort(key=lambda k: (isinstance(k, str), tuple(map(int, str(k).split("-")))))
     out = {"study": str(ds.attrs.get("study_name", "study")), "variants": {}}

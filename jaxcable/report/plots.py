@@ -666,6 +666,12 @@ def plot_study_maps(ds, var: str = "clean", *, sel: dict | None = None, bins=(12
     import matplotlib as mpl
 
     ds = _study(ds, sel)
+    if "broken2" in ds.coords:
+        raise PlotError(
+            "var: the clean-share maps are per broken cable; this study breaks pairs",
+            fix="draw --var survivability (the clean share per pair)",
+            field="var",
+        )
     names = _variant_names(ds)
     broken = np.asarray(ds.broken.values)
     cables = sorted(set(broken.tolist()))
