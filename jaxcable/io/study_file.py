@@ -33,6 +33,7 @@ from jaxcable.io.toml import (
     table,
 )
 from jaxcable.limits.workspace import slice_barycentre
+from jaxcable.model.robot import check_two_broken
 from jaxcable.recovery.types import PLANNING
 from jaxcable.recovery.validate import check_robot_supported
 from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, DTYPES, PARAM_UNITS, StudySpec
@@ -198,12 +199,11 @@ def _broken_sets(value, source: Source, m: int) -> list:
         )
     if not value or len({repr(b) for b in value}) != len(value):
         raise source.error(keys, f"expected distinct broken sets, got {value!r}")
-    if pairs and m - 2 < 3:
-        raise source.error(
-            keys,
-            f"{m} cables with two broken leave {m - 2} live; at least 3 are needed (break one "
-            "cable at a time, or use a robot with 5 or more cables)",
-        )
+    if pairs:
+        try:
+            check_two_broken(m, "broken")
+        except InputError as err:
+            raise source.wrap(err, ("states",)) from None
     return value
 
 

@@ -339,6 +339,18 @@ def frame_bounds(robot: CableRobot) -> tuple[np.ndarray, np.ndarray]:
     return a.min(axis=0), a.max(axis=0)
 
 
+def check_two_broken(m: int, field: str) -> None:
+    r"""Raise :class:`InputError` (naming ``field``) if two broken cables of an ``m``-cable
+    robot leave fewer than 3 live: the one refusal of pairs on small robots (study files,
+    study specs, failure cases, the rollout)."""
+    if m - 2 < 3:
+        raise InputError(
+            f"{field}: {m} cables with two broken leave {m - 2} live; at least 3 are needed",
+            fix="break one cable only, or use a robot with 5 or more cables",
+            field=field,
+        )
+
+
 def check_in_frame(robot: CableRobot, p: Any, field: str, what: str) -> None:
     r"""Raise :class:`InputError` (naming ``field``) unless ``p`` ``(3,)`` is finite and inside
     the frame (:func:`frame_bounds`); ``what`` names the point in the fix ("the safe pose")."""

@@ -72,10 +72,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxcable.batching import default_block, masked_map
-from jaxcable.errors import InputError
 from jaxcable.limits.api import limits_kernel
 from jaxcable.model.kinematics import direct_kinematics, unit_vectors
-from jaxcable.model.robot import CableRobot, motor_speed, torque_bounds
+from jaxcable.model.robot import CableRobot, check_two_broken, motor_speed, torque_bounds
 from jaxcable.model.vectors import (
     matvec,
     mdot,
@@ -931,13 +930,8 @@ def rollout(
     default from the batch size). Jitted; ``jax.grad`` / ``jax.jacfwd`` go through it.
     """
     cases = _as_batch(robot, cases)
-    if cases.broken2 is not None and robot.n_cables < 5:  # shapes are static: before tracing
-        raise InputError(
-            f"broken2: {robot.n_cables} cables with two broken leave {robot.n_cables - 2} "
-            "live; at least 3 are needed",
-            fix="break one cable only, or use a robot with 5 or more cables",
-            field="broken2",
-        )
+    if cases.broken2 is not None:  # shapes are static: refused before tracing
+        check_two_broken(robot.n_cables, "broken2")
     batch = cases.broken.shape[0]
     block = default_block(batch) if block is None else int(block)
     # Inside, the batch axis is last (BATCH): move it there once, and back at the end.

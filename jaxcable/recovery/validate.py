@@ -7,7 +7,7 @@ import numpy as np
 
 from jaxcable.errors import InputError
 from jaxcable.limits.workspace import static_equilibrium
-from jaxcable.model.robot import CableRobot, check_in_frame
+from jaxcable.model.robot import CableRobot, check_in_frame, check_two_broken
 from jaxcable.recovery.types import FailureCase, Settings
 
 __all__ = ["check_robot_supported", "check_case", "SUPPORTED_CABLES"]
@@ -56,13 +56,7 @@ def check_case(robot: CableRobot, case: FailureCase, settings: Settings | None =
     residual static workspace (tensions within ``[tau_min, tau_max]`` hold it there with the
     broken cable at zero)."""
     check_robot_supported(robot, settings)
-    m = robot.n_cables
-    broken = np.asarray(case.broken)
-    if broken.shape != () or not np.issubdtype(broken.dtype, np.integer) or not 0 <= broken < m:
-        raise InputError(
-            f"broken: expected a 0-based cable index in [0, {m - 1}], got {broken.tolist()}",
-            field="broken",
-        )
+    broken = _cable_index(case.broken, robot.n_cables, "broken")
     second = case.broken2 is not None and np.asarray(case.broken2).tolist() != -1
     at_once = second and (
         case.t_fail2 is None or float(np.asarray(case.t_fail2)) == float(np.asarray(case.t_fail))
@@ -89,27 +83,28 @@ def check_case(robot: CableRobot, case: FailureCase, settings: Settings | None =
         )
 
 
+def _cable_index(value, m: int, field: str) -> np.ndarray:
+    """``value`` as a checked 0-based cable index of an ``m``-cable robot (``field`` names it)."""
+    b = np.asarray(value)
+    if b.shape != () or not np.issubdtype(b.dtype, np.integer) or not 0 <= b < m:
+        raise InputError(
+            f"{field}: expected a 0-based cable index in [0, {m - 1}], got {b.tolist()}",
+            field=field,
+        )
+    return b
+
+
 def _check_second(robot: CableRobot, case: FailureCase, settings: Settings | None) -> None:
     """The second failure of ``case`` (``broken2``, ``t_fail2``, ``sp2``): a cable other than
     the first, at least 3 live after both, the final SP held by the live ones, in the run."""
     m = robot.n_cables
-    b2 = np.asarray(case.broken2)
-    if b2.shape != () or not np.issubdtype(b2.dtype, np.integer) or not 0 <= b2 < m:
-        raise InputError(
-            f"broken2: expected a 0-based cable index in [0, {m - 1}], got {b2.tolist()}",
-            field="broken2",
-        )
+    b2 = _cable_index(case.broken2, m, "broken2")
     if int(b2) == int(case.broken):
         raise InputError(
             f"broken2: the second broken cable must differ from the first ({int(b2) + 1})",
             field="broken2",
         )
-    if m - 2 < 3:
-        raise InputError(
-            f"broken2: {m} cables with two broken leave {m - 2} live; at least 3 are needed",
-            fix="break one cable only, or use a robot with 5 or more cables",
-            field="broken2",
-        )
+    check_two_broken(m, "broken2")
     sp, field = (case.sp, "sp") if case.sp2 is None else (case.sp2, "sp2")
     check_in_frame(robot, sp, field, "the safe pose")
     pair = np.isin(np.arange(m), [int(case.broken), int(b2)])

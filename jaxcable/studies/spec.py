@@ -20,7 +20,7 @@ import numpy as np
 from jaxcable.chunks import Axis, array_hasher
 from jaxcable.errors import InputError
 from jaxcable.limits.workspace import static_equilibrium
-from jaxcable.model.robot import CableRobot, check_in_frame
+from jaxcable.model.robot import CableRobot, check_in_frame, check_two_broken
 from jaxcable.recovery.types import PLANNING, Settings, planning_settings
 from jaxcable.recovery.validate import check_robot_supported
 from jaxcable.studies.states import BLOCK_STATES, FailureStates, SampledStates
@@ -138,12 +138,8 @@ class StudySpec:
         for b, sp in self.sp.items():
             pair = isinstance(b, tuple)
             name = f"cables {b[0] + 1} and {b[1] + 1}" if pair else f"cable {b + 1}"
-            if pair and m - 2 < 3:
-                raise InputError(
-                    f"broken: {m} cables with two broken leave {m - 2} live; at least 3 are needed",
-                    fix="break one cable at a time, or use a robot with 5 or more cables",
-                    field="broken",
-                )
+            if pair:
+                check_two_broken(m, "broken")
             check_in_frame(self.robot, sp, "sp", f"the safe pose of {name}")
             dead = np.isin(np.arange(m), b) if pair else int(b)
             if not bool(static_equilibrium(self.robot, np.asarray(sp, float), dead)):
