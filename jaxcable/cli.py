@@ -928,10 +928,16 @@ def _simulate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.summary_json:
         print(json.dumps(result))
     else:
+        second = ""
+        if loaded.second_cable:
+            second = (
+                f"cable {loaded.second_cable} at {float(case.t_fail2):g} s, then safe pose "
+                f"{[round(float(x), 4) for x in case.sp2]} m; "
+            )
         print(
             f"{loaded.name}: cable {loaded.broken_cable} fails at {float(case.t_fail):g} s; "
             f"safe pose {[round(float(x), 4) for x in case.sp]} m ({loaded.sp_source}); "
-            f"{settings.steps} control steps in {seconds:.2f} s (compilation included)"
+            f"{second}{settings.steps} control steps in {seconds:.2f} s (compilation included)"
         )
         width = max(len(k) for k in result)
         for key, value in result.items():

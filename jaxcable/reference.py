@@ -18,7 +18,14 @@ import numpy as np
 
 from jaxcable.model.robot import CableRobot
 
-__all__ = ["lp_data", "limits_linprog", "HighsLimits", "torque_bounds_np"]
+__all__ = [
+    "lp_data",
+    "limits_linprog",
+    "HighsLimits",
+    "torque_bounds_np",
+    "lcp_tensions",
+    "integrate_plant",
+]
 
 
 def torque_bounds_np(c_min, c_max, omega_0, p_max, omega) -> tuple[np.ndarray, np.ndarray]:
@@ -203,12 +210,52 @@ def lcp_tensions(
     from jaxcable.recovery.plant import SLACK_TOL
 
     active = (np.asarray(alive) > 0) & (gap > -SLACK_TOL)
-    tau = np.zeros(len(a))
+    # Plain Python floats (m <= 8: a NumPy call per entry costs more than the arithmetic).
+    rows, rhs_, m = big_a.tolist(), rhs.tolist(), len(a)
+    tau = [0.0] * m
     for _ in range(iterations):
-        for i in np.flatnonzero(active):
-            res = rhs[i] - big_a[i] @ tau + big_a[i, i] * tau[i]
-            tau[i] = max(0.0, res / big_a[i, i])
-    return tau
+        before = list(tau)
+        for i in np.flatnonzero(active).tolist():
+            row = rows[i]
+            res = rhs_[i]
+            for k in range(m):
+                if k != i:
+                    res -= row[k] * tau[k]
+            tau[i] = max(0.0, res / row[i])
+        if tau == before:  # a fixed point: every further sweep is the same
+            break
+    return np.array(tau)
+
+
+def integrate_plant(
+    robot: CableRobot, r, v, theta, omega, l0, torques, alive, dt, substeps, stab_omega, **lcp
+):
+    r"""The plant (:mod:`jaxcable.recovery.plant`) integrated in NumPy with the reference
+    tensions (:func:`lcp_tensions`): semi-implicit Euler (eqs. 5, 15), ``substeps`` steps of
+    ``dt / substeps`` per period with the torques ``torques[k]`` (m,) held and the cables
+    ``alive[k]`` (m,) (0: broken; its motor gets no torque). From the state ``(r, v, theta,
+    omega)``; returns the positions, velocities and tensions (of the last substep) at the end of
+    each period, ``(K, 3), (K, 3), (K, m)``."""
+    r, v = np.asarray(r, float), np.asarray(v, float)
+    th, om = np.asarray(theta, float), np.asarray(omega, float)
+    a = np.asarray(robot.anchors, float)
+    rho, jm, b = (np.asarray(getattr(robot, k), float) for k in ("rho", "jm", "b"))
+    g, mass = np.asarray(robot.gravity, float), float(robot.mass)
+    h = dt / substeps
+    rs, vs, taus = [], [], []
+    for c, live in zip(np.asarray(torques, float), np.asarray(alive, float), strict=True):
+        c = c * live
+        for _ in range(substeps):
+            tau = lcp_tensions(robot, r, v, th, om, c, l0, live, stab_omega, **lcp)
+            vec = a - r
+            u = vec / np.linalg.norm(vec, axis=1)[:, None]
+            v = v + h * (tau @ u / mass + g)
+            om = om + h * (-b * om + c + rho * tau) / jm
+            r, th = r + h * v, th + h * om
+        rs.append(r)
+        vs.append(v)
+        taus.append(tau)
+    return np.array(rs), np.array(vs), np.array(taus)
 
 
 def connect_lp_highs(robot: CableRobot, r, v, sp, broken: int, actuator: bool = True):

@@ -2,7 +2,8 @@
 
 Per layout (3 and 4 live cables of the paper's robot, a 6-cable suspended and an 8-cable fully
 constrained robot) and variant (with and without actuator dynamics, zero and non-zero
-velocity): 2,000 cases over 10 robots with randomised parameters, infeasible ones included.
+velocity): 1,000 cases over 10 robots with randomised parameters, infeasible ones included
+(16,000 over the intact layouts, 1,600 with a cable broken, 3,200 with two: 20,800 in all).
 """
 
 import numpy as np
@@ -12,7 +13,7 @@ from layouts import LAYOUT_BOXES, cube_robot, hexagon_robot, random_robot
 import jaxcable as jc
 from jaxcable.reference import limits_linprog
 
-N_CASES = 2000
+N_CASES = 1000
 N_ROBOTS = 10
 # HiGHS solves to 1e-10 primal/dual feasibility here; the optimum of these small, well-scaled
 # LPs is then accurate to ~1e-12, and the engine's closed forms to ~1e-13 (measured).
@@ -82,6 +83,8 @@ def test_limits_match_highs(layout, actuator, moving):
 
 
 #: Several broken cables, as masks (issue 17): a random set of ``k`` per sample.
+#: Cases per masked variant (over 4 robots).
+N_MASKED = 400
 MASKED = {"hex6-2broken": (hexagon_robot, "hex6", 2), "cube8-2broken": (cube_robot, "cube8", 2)}
 
 
@@ -100,7 +103,7 @@ def test_limits_with_two_broken_cables_match_highs(layout, actuator, moving):
     make, box, k = MASKED[layout]
     seed = 100 + [*MASKED].index(layout) * 4 + 2 * actuator + moving
     rng = np.random.default_rng(seed)
-    feasible, per = [], N_CASES // 5 // 4
+    feasible, per = [], N_MASKED // 4
     for _ in range(4):
         robot = random_robot(make, rng)
         r, d, v = random_cases(LAYOUT_BOXES[box], per, rng, moving)

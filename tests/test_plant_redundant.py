@@ -17,7 +17,7 @@ from jaxcable.recovery.plant import (
     rest_state,
 )
 from jaxcable.recovery.redundant import distribute_exact
-from jaxcable.reference import lcp_tensions
+from jaxcable.reference import integrate_plant, lcp_tensions
 
 STAB = 200.0
 #: Projected Gauss-Seidel sweeps of the reference: converged here to ~1.4e-15 of the scale
@@ -88,23 +88,12 @@ def _torques(robot, hold, t, xp=np):
 
 def _numpy_run(robot, st, l0, hold, dt, steps):
     """Semi-implicit Euler (eqs. 5, 15) in NumPy with the reference LCP tensions."""
-    r, v = np.asarray(st.r, float), np.asarray(st.v, float)
-    th, om = np.asarray(st.theta, float), np.asarray(st.omega, float)
-    a = np.asarray(robot.anchors, float)
-    rho, jm, b = (np.asarray(getattr(robot, k), float) for k in ("rho", "jm", "b"))
-    alive = np.ones(robot.n_cables)
-    rs, taus = [], []
-    for k in range(steps):
-        c = _torques(robot, hold, k * dt)
-        tau = lcp_tensions(robot, r, v, th, om, c, np.asarray(l0), alive, STAB, iterations=ITERS)
-        vec = a - r
-        u = vec / np.linalg.norm(vec, axis=1)[:, None]
-        v = v + dt * (tau @ u / float(robot.mass) + np.asarray(robot.gravity))
-        om = om + dt * (-b * om + c + rho * tau) / jm
-        r, th = r + dt * v, th + dt * om
-        rs.append(r)
-        taus.append(tau)
-    return np.array(rs), np.array(taus)
+    torques = [_torques(robot, hold, k * dt) for k in range(steps)]
+    alive = np.ones((steps, robot.n_cables))
+    r, _, tau = integrate_plant(
+        robot, st.r, st.v, st.theta, st.omega, l0, torques, alive, dt, 1, STAB, iterations=ITERS
+    )
+    return r, tau
 
 
 def _jax_run(robot, st, l0, hold, dt, steps):

@@ -32,7 +32,7 @@ from jaxcable.io.toml import (
     table,
 )
 from jaxcable.limits.workspace import slice_barycentre
-from jaxcable.model.robot import CableRobot
+from jaxcable.model.robot import CableRobot, check_two_broken
 from jaxcable.recovery.types import CONNECT_METHODS, LIMITS_METHODS, FailureCase, Settings
 from jaxcable.recovery.validate import check_case, check_robot_supported
 
@@ -47,7 +47,17 @@ __all__ = [
 ]
 
 CASE_DOC = "docs/recovery.md"
-_TOP = ("name", "description", "robot", "failure", "safe_pose", "strategy", "control", "simulation")
+_TOP = (
+    "name",
+    "description",
+    "robot",
+    "failure",
+    "safe_pose",
+    "second_failure",
+    "strategy",
+    "control",
+    "simulation",
+)
 STRATEGY_KEYS = (
     "connecting",
     "connect_threshold",
@@ -75,6 +85,9 @@ CASE_KEYMAP = {
     "t_fail": ("failure", "time"),
     "sp": ("safe_pose", "position"),
     "broken": ("robot", "broken"),
+    "broken2": ("second_failure", "cable"),
+    "t_fail2": ("second_failure", "time"),
+    "sp2": ("second_failure", "safe_pose", "position"),
     "duration": ("simulation", "duration"),
     "anchors": ("robot", "anchors"),
     "jm": ("robot", "jm"),
@@ -90,6 +103,7 @@ class CaseFile:
         name, description: labels from the file.
         sp_source: how the safe pose was chosen ("explicit" or the barycentre rule).
         broken_cable: the failing cable, 1-based as in the paper.
+        second_cable: the cable of a second failure (``[second_failure]``), 1-based; 0: none.
         text: the file's text (with the overrides appended as comments).
         source: the file's path.
     """
@@ -101,6 +115,7 @@ class CaseFile:
     description: str = ""
     sp_source: str = "explicit"
     broken_cable: int = 3
+    second_cable: int = 0
     text: str = ""
     source: str = ""
 
@@ -112,6 +127,7 @@ class CaseFile:
             "description": self.description,
             "sp_source": self.sp_source,
             "broken_cable": self.broken_cable,
+            "second_cable": self.second_cable,
             "text": self.text,
             "source": self.source,
         }
@@ -166,10 +182,11 @@ def settings_from_tables(data: dict, source: Source) -> Settings:
 
 
 def safe_pose_from_table(
-    tab: dict, robot: CableRobot, broken: int, source: Source, keys=("safe_pose",)
+    tab: dict, robot: CableRobot, broken: int | tuple[int, ...], source: Source, keys=("safe_pose",)
 ) -> tuple[np.ndarray, str]:
     r"""A ``[safe_pose]`` table (``position = [x, y, z]`` or ``height = z`` with ``bounded``)
-    for the 1-based ``broken`` cable: returns ``(sp, how)``."""
+    for the 1-based ``broken`` cable (or cables, a tuple: the slice of their residual
+    workspace): returns ``(sp, how)``."""
     if ("position" in tab) == ("height" in tab):
         raise source.error(
             keys,
@@ -181,10 +198,59 @@ def safe_pose_from_table(
         return point(tab["position"], source, (*keys, "position")), "explicit"
     z = as_float(tab, "height", source, keys)
     try:
-        sp = slice_barycentre(robot, z, broken - 1, bounded=bounded)
+        dead = (
+            np.isin(np.arange(robot.n_cables), np.asarray(broken) - 1)
+            if isinstance(broken, tuple)
+            else broken - 1
+        )
+        sp = slice_barycentre(robot, z, dead, bounded=bounded)
     except InputError as err:
         raise source.wrap(err, keys, {"z": "height"}) from None
     return sp, f"barycentre of the {'bounded' if bounded else 'SEW'} slice at z = {z:g} m"
+
+
+SAFE_POSE_KEYS = ("position", "height", "bounded")
+
+
+def _second_failure(
+    data: dict, robot: CableRobot, broken: int, t_fail: float, source: Source
+) -> tuple[int, float, np.ndarray, str] | None:
+    r"""The ``[second_failure]`` table (``cable``, ``time`` [s], a ``safe_pose`` table for the
+    pair): ``(cable, time, sp2, how)``, or None when the file has none."""
+    if "second_failure" not in data:
+        return None
+    keys = ("second_failure",)
+    sec = table(
+        data,
+        "second_failure",
+        ("cable", "time", "safe_pose"),
+        source,
+        ("cable", "time", "safe_pose"),
+    )
+    m = robot.n_cables
+    try:
+        check_two_broken(m, "cable")
+    except InputError as err:
+        raise source.wrap(err, keys) from None
+    cable = as_int(sec, "cable", source, keys)
+    if not 1 <= cable <= m:
+        raise source.error((*keys, "cable"), f"expected a cable number 1..{m}, got {cable}")
+    if cable == broken:
+        raise source.error(
+            (*keys, "cable"),
+            f"the second failure's cable must differ from the first (robot.broken = {broken})",
+        )
+    t_fail2 = as_float(sec, "time", source, keys, nonneg=True)
+    if t_fail2 < t_fail:
+        raise source.error(
+            (*keys, "time"),
+            f"the second failure at {t_fail2:g} s comes before the first ({t_fail:g} s); give "
+            "a time >= failure.time (equal: both at once)",
+        )
+    skeys = (*keys, "safe_pose")
+    tab = table(sec, "safe_pose", SAFE_POSE_KEYS, source, keys=skeys)
+    sp2, how = safe_pose_from_table(tab, robot, (broken, cable), source, keys=skeys)
+    return cable, t_fail2, sp2, how
 
 
 def case_from_dict(
@@ -205,12 +271,25 @@ def case_from_dict(
     t_fail = as_float(fail, "time", source, ("failure",), nonneg=True)
     r_fail = point(fail["position"], source, ("failure", "position"))
     v_fail = point(fail["velocity"], source, ("failure", "velocity"))
-    sp_tab = table(data, "safe_pose", ("position", "height", "bounded"), source)
-    sp, sp_source = safe_pose_from_table(sp_tab, robot, broken, source)
-    settings = settings_from_tables(data, source)
+    second = _second_failure(data, robot, broken, t_fail, source)
     keymap = dict(CASE_KEYMAP)
-    if sp_source != "explicit":
-        keymap["sp"] = ("safe_pose", "height")
+    if "safe_pose" in data or second is None or second[1] > t_fail:
+        sp_tab = table(data, "safe_pose", SAFE_POSE_KEYS, source)
+        sp, sp_source = safe_pose_from_table(sp_tab, robot, broken, source)
+        if sp_source != "explicit":
+            keymap["sp"] = ("safe_pose", "height")
+    else:  # both at once: the first cable's SP is never aimed at
+        sp, sp_source = second[2], second[3]
+    settings = settings_from_tables(data, source)
+    extra = {}
+    if second is not None:
+        cable2, t_fail2, sp2, sp2_source = second
+        extra = dict(
+            broken2=jnp.asarray(cable2 - 1), t_fail2=jnp.asarray(t_fail2), sp2=jnp.asarray(sp2)
+        )
+        if sp2_source != "explicit":
+            keymap["sp2"] = ("second_failure", "safe_pose", "height")
+        sp_source = f"{sp_source}; after the second failure {sp2_source}"
     try:
         case = FailureCase(
             r_fail=jnp.asarray(r_fail),
@@ -218,6 +297,7 @@ def case_from_dict(
             t_fail=jnp.asarray(t_fail),
             sp=jnp.asarray(sp),
             broken=jnp.asarray(broken - 1),
+            **extra,
         )
         check_case(robot, case, settings)
     except InputError as err:
@@ -230,6 +310,7 @@ def case_from_dict(
         description=data.get("description", ""),
         sp_source=sp_source,
         broken_cable=broken,
+        second_cable=0 if second is None else second[0],
         source=source.path,
     )
 

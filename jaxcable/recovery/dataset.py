@@ -64,6 +64,17 @@ def trajectory_dataset(robot, traj, summary, info: dict | None = None, case=None
             t_fail=var(case.t_fail, (), "s", "failure time"),
             broken=var(np.asarray(case.broken, np.int32) + 1, (), "1", "broken cable (1-based)"),
         )
+        if case.broken2 is not None and int(case.broken2) >= 0:  # a second failure
+            data.update(
+                broken2=var(
+                    np.asarray(case.broken2, np.int32) + 1,
+                    (),
+                    "1",
+                    "second broken cable (1-based)",
+                ),
+                t_fail2=var(case.t_fail2, (), "s", "second failure time"),
+                sp2=var(case.sp2, ("axis",), "m", "safe pose after the second failure"),
+            )
     attrs = {
         "format": FORMAT,
         "jaxcable_version": __version__,
