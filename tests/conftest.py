@@ -34,31 +34,43 @@ def paper():
 
 #: Seconds per test file in a whole run (``--durations``/junit on the 2-core CI machine,
 #: 2026-12-21), for the order only: under ``-n 2 --dist loadfile`` the files are handed out in
-#: collection order, so the longest go first and the short ones fill in at the end (longest
-#: processing time first; alphabetical order left a 5-minute file for last). A file missing
-#: here runs after these, in the usual order; the numbers need not be exact.
+#: collection order (xdist's reordering by test count is off, below), so the longest go first
+#: and the short ones fill in at the end (longest processing time first). The numbers need not
+#: be exact; a file missing here runs with the short ones.
 FILE_SECONDS = {
-    "test_runs.py": 340,
-    "test_recovery_redundant.py": 320,
-    "test_limits_highs.py": 170,
-    "test_design.py": 260,
-    "test_interrupts.py": 230,
-    "test_recovery.py": 220,
-    "test_notebooks.py": 200,
-    "test_studies.py": 180,
-    "test_design_screen.py": 165,
-    "test_limits_grad.py": 160,
-    "test_limits_speed.py": 140,
-    "test_sweep.py": 127,
-    "test_verdict.py": 116,
-    "test_float32.py": 110,
-    "test_redundant.py": 105,
-    "test_transforms.py": 67,
+    "test_runs.py": 300,
+    "test_recovery_redundant.py": 290,
+    "test_design.py": 220,
+    "test_interrupts.py": 180,
+    "test_recovery.py": 170,
+    "test_limits_highs.py": 145,
+    "test_studies.py": 140,
+    "test_verdict.py": 130,
+    "test_sweep.py": 120,
+    "test_limits_grad.py": 110,
+    "test_float32.py": 100,
+    "test_limits_speed.py": 100,
+    "test_redundant.py": 80,
+    "test_transforms.py": 70,
 }
+#: Files that load programs the files above compile (the session's compilation cache): they go
+#: after those, before the short files. test_design_screen's fixture takes 33 s after
+#: test_design and 121-165 s beside it; the notebooks run the paper case (test_recovery) and
+#: the design problem of test_design.
+AFTER = ("test_notebooks.py", "test_design_screen.py")
+
+
+def pytest_configure(config):
+    # pytest-xdist hands out files by their number of tests unless told to keep the order.
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
 
 
 def pytest_collection_modifyitems(config, items):
-    def weight(item):
-        return -FILE_SECONDS.get(item.path.name, 0)
+    def key(item):
+        name = item.path.name
+        if name in AFTER:
+            return (1, AFTER.index(name))
+        return (0 if name in FILE_SECONDS else 2, -FILE_SECONDS.get(name, 0))
 
-    items.sort(key=weight)  # stable: the order within a file, and of the rest, is kept
+    items.sort(key=key)  # stable: the order within a file, and of the rest, is kept

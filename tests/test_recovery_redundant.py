@@ -484,11 +484,26 @@ def test_pair_study_through_the_cli(pair_study, pair_runs, tmp_path):
     path = tmp_path / "pairs.png"
     plot_survivability(ds).savefig(path, dpi=80)
     assert path.stat().st_size > 10_000
-    from jaxcable.errors import PlotError
+    # The clean-share maps: one panel per pair in the store (not pooled by the first cable),
+    # eight to a row, the pair's final SP starred and both broken anchors crossed.
     from jaxcable.report.plots import plot_study_maps
 
-    with pytest.raises(PlotError, match="draw --var survivability"):
-        plot_study_maps(ds)  # per broken cable: pairs would be pooled by their first cable
+    fig = plot_study_maps(ds)
+    shown = [ax for ax in fig.axes if ax.get_visible() and ax.get_title()]
+    pairs = sorted(set(zip(b1[sim].tolist(), b2[sim].tolist(), strict=True)))
+    assert [ax.get_title() for ax in shown] == [
+        f"actuator, cables {a}-{b} broken" for a, b in pairs
+    ]
+    assert len(fig.axes) - 1 == 8 * -(-len(pairs) // 8)  # the grid (and the colour bar)
+    first = shown[0]
+    star = first.collections[1].get_offsets()[0]  # after the mesh: the star, anchors, crosses
+    i = np.flatnonzero(sim & (b1 == pairs[0][0]) & (b2 == pairs[0][1]))[0]
+    np.testing.assert_allclose(star, ds.sp2.values[i, :2])
+    crossed = first.collections[-1].get_offsets()
+    np.testing.assert_allclose(
+        crossed, np.asarray(ROBOT.anchors)[[pairs[0][0] - 1, pairs[0][1] - 1], :2]
+    )
+    fig.savefig(tmp_path / "maps.png", dpi=40)
 
 
 def _study_text(broken, extra=""):

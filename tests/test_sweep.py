@@ -175,7 +175,7 @@ def test_store_is_labelled_and_matches_compute(tmp_path):
     assert back.attrs["sweep_text"] == spec.text
 
 
-def test_store_refuses_another_sweep_and_non_stores(tmp_path):
+def test_store_refuses_another_sweep_and_non_stores(tmp_path, monkeypatch):
     spec = _small_fig5(5, 4).spec
     other = _small_fig5(5, 4, "robot.rho=0.03").spec
     path = tmp_path / "m.zarr"
@@ -183,6 +183,14 @@ def test_store_refuses_another_sweep_and_non_stores(tmp_path):
     with pytest.raises(StoreError, match="holds a different sweep.*overwrite=True") as info:
         run_sweep(other, path, progress=False)
     assert "--overwrite" in info.value.cli_message()
+    assert "jax_enable_x64" not in str(info.value)
+    # A script with float64 off (its states and SPs in float32) is told so.
+    import jaxcable.io.store as store
+
+    monkeypatch.setattr(store, "_x64_enabled", lambda: False)
+    with pytest.raises(StoreError, match=r"enable float64 first \(jax_enable_x64: it is off"):
+        run_sweep(other, path, progress=False)
+    monkeypatch.undo()
     assert run_sweep(spec, path, progress=False).computed == 0  # same sweep: nothing to do
     rep = run_sweep(other, path, progress=False, overwrite=True)
     assert rep.computed == rep.n_chunks

@@ -445,16 +445,25 @@ def _open_existing(path: Path, layout: ResultLayout, what: str):
     if attrs.get("fingerprint") != layout.fingerprint:
         name = attrs.get(f"{what}_name") or attrs.get("title", "?")
         source = attrs.get(f"{what}_source") or "Python"
+        # A script without float64 computes its states and safe poses in float32: they differ
+        # from a float64 run's in the last digits, and so does the fingerprint.
+        x64 = "" if _x64_enabled() else "enable float64 first (jax_enable_x64: it is off here), "
         raise StoreError(
             f"{path}: holds a different {what} ('{name}' from {source}): the robot, the "
             "grid, the states or the variants differ",
-            fix="choose another path or pass overwrite=True to replace it",
+            fix=f"{x64}choose another path or pass overwrite=True to replace it",
             cli_fix="choose another --out or pass --overwrite to replace it",
         )
     chunk = tuple(decode_attr(attrs, "chunk_shape"))
     if chunk != layout.plan.chunk:
         layout = dataclasses.replace(layout, plan=Plan(shape=layout.plan.shape, chunk=chunk))
     return group, done_arr, layout
+
+
+def _x64_enabled() -> bool:
+    import jax
+
+    return bool(jax.config.jax_enable_x64)
 
 
 @dataclasses.dataclass(frozen=True)

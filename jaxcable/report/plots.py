@@ -660,27 +660,27 @@ def plot_phase_breakdown(ds, names=None, *, ax=None):
 
 def plot_study_maps(ds, var: str = "clean", *, sel: dict | None = None, bins=(12, 8), fig=None):
     r"""Maps over the failure position (x, y; all heights and velocities pooled in each bin),
-    one panel per planning variant (rows) and broken cable (columns): the share of clean
-    recoveries (``var="clean"``) or the median recovery time (``"recovery_time"``). The safe
-    pose of each cable is the white star; empty bins are grey."""
+    one panel per planning variant and broken set (a cable, or a pair of a two-failure study;
+    rows per variant, wrapped after :data:`MAP_COLUMNS` sets): the share of clean recoveries
+    (``var="clean"``) or the median recovery time (``"recovery_time"``). The final safe pose
+    of each set (a pair's: the one after the second failure) is the white star, the broken
+    anchors are crossed; empty bins are grey."""
     import matplotlib as mpl
 
     ds = _study(ds, sel)
-    if "broken2" in ds.coords:
-        raise PlotError(
-            "var: the clean-share maps are per broken cable; this study breaks pairs",
-            fix="draw --var survivability (the clean share per pair)",
-            field="var",
-        )
     names = _variant_names(ds)
     broken = np.asarray(ds.broken.values)
-    cables = sorted(set(broken.tolist()))
+    pairs = "broken2" in ds.coords
+    second = np.asarray(ds.broken2.values) if pairs else np.zeros_like(broken)
+    sets = sorted(set(zip(broken.tolist(), second.tolist(), strict=True)))
     anchors = np.asarray(decode_attr(ds.attrs, "robot")["anchors"])
     lo, hi = anchors[:, :2].min(axis=0), anchors[:, :2].max(axis=0)
     xe, ye = np.linspace(lo[0], hi[0], bins[0] + 1), np.linspace(lo[1], hi[1], bins[1] + 1)
-    fig, axes = _new_figure(fig, len(cables), len(names))
+    ncols = min(len(sets), MAP_COLUMNS)
+    per_variant = -(-len(sets) // ncols)
+    fig, axes = _new_figure(fig, ncols, len(names) * per_variant)
     r = np.asarray(ds.r_fail.values)
-    sps = np.asarray(ds.sp.values)
+    sps = np.asarray((ds.sp2 if pairs else ds.sp).values)
     if var == "clean":
         cmap, vmin, vmax, label = mpl.colormaps["RdYlGn"], 0.0, 100.0, "clean recoveries [%]"
     else:
@@ -694,10 +694,14 @@ def plot_study_maps(ds, var: str = "clean", *, sel: dict | None = None, bins=(12
     if var != "clean":
         allv = np.concatenate([v[np.isfinite(v)] for v in values])
         vmin, vmax = (float(allv.min()), float(allv.max())) if allv.size else (0.0, 1.0)
-    for row, (name, v) in enumerate(zip(names, values, strict=True)):
-        for col, cable in enumerate(cables):
-            ax = axes[row, col]
-            m = (broken == cable) & np.isfinite(v)
+    for row_v in range(len(names)):  # the empty panels of each variant's last row
+        for k in range(len(sets), per_variant * ncols):
+            axes[row_v * per_variant + k // ncols, k % ncols].set_visible(False)
+    for row_v, (name, v) in enumerate(zip(names, values, strict=True)):
+        for k, (cable, cable2) in enumerate(sets):
+            ax = axes[row_v * per_variant + k // ncols, k % ncols]
+            in_set = (broken == cable) & (second == cable2)
+            m = in_set & np.isfinite(v)
             ix = np.clip(np.digitize(r[m, 0], xe) - 1, 0, bins[0] - 1)
             iy = np.clip(np.digitize(r[m, 1], ye) - 1, 0, bins[1] - 1)
             grid = np.full(bins, np.nan)
@@ -707,28 +711,27 @@ def plot_study_maps(ds, var: str = "clean", *, sel: dict | None = None, bins=(12
                     if cell.size:
                         grid[a, b] = cell.mean() if var == "clean" else np.median(cell)
             im = ax.pcolormesh(xe, ye, grid.T, cmap=cmap, vmin=vmin, vmax=vmax, shading="flat")
-            sp = sps[np.flatnonzero(broken == cable)[0]]
+            sp = sps[np.flatnonzero(in_set)[0]]
             ax.scatter([sp[0]], [sp[1]], marker="*", s=120, color="white", edgecolors="k")
             ax.scatter(anchors[:, 0], anchors[:, 1], marker="s", s=18, color="k", clip_on=False)
+            dead = [cable - 1] + ([cable2 - 1] if cable2 > 0 else [])
             ax.scatter(
-                [anchors[cable - 1, 0]],
-                [anchors[cable - 1, 1]],
-                marker="x",
-                s=60,
-                color="red",
-                clip_on=False,
+                anchors[dead, 0], anchors[dead, 1], marker="x", s=60, color="red", clip_on=False
             )
             ax.set_aspect("equal")
-            ax.set_title(f"{name}, cable {cable} broken", fontsize=8)
-            if row == len(names) - 1:
-                ax.set_xlabel("x [m]")
-            if col == 0:
-                ax.set_ylabel("y [m]")
+            what = f"cables {cable}-{cable2}" if cable2 > 0 else f"cable {cable}"
+            ax.set_title(f"{name}, {what} broken", fontsize=8)
+            ax.set_xlabel("x [m]", fontsize=7)
+            ax.set_ylabel("y [m]", fontsize=7)
     fig.colorbar(im, ax=axes, label=label, shrink=0.8)
     fig.suptitle(
         f"{ds.attrs.get('study_name', 'study')}: {label} over the failure position", fontsize=10
     )
     return fig
+
+
+#: Broken sets per row of :func:`plot_study_maps` (28 pairs of an 8-cable robot: 4 rows).
+MAP_COLUMNS = 8
 
 
 def plot_tornado(sens, *, top: int = 8, fig=None):
