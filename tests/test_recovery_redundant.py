@@ -53,16 +53,21 @@ CASES = [
 def study(tmp_path_factory):
     """``jaxcable study sweeps/cube8_single.toml`` on 24 states: ``(spec, store, stdout lines)``
     and the study's settings for its one variant (as data, as the study rolls it out)."""
+    return _cli_study(CUBE8_SINGLE, CLI_SET, tmp_path_factory.mktemp("cube8") / "c8.zarr")
+
+
+def _cli_study(path, overrides, out):
+    """``jaxcable study PATH --set ...`` in this process: ``(spec, settings of its one variant,
+    store, stdout lines)``."""
     from jaxcable.cli import main
     from jaxcable.io.study_file import load_study
     from jaxcable.recovery.types import planning_settings
 
-    out = tmp_path_factory.mktemp("cube8") / "c8.zarr"
     buf = io.StringIO()
-    args = ["study", str(CUBE8_SINGLE), "--out", str(out), "--no-progress"]
+    args = ["study", str(path), "--out", str(out), "--no-progress"]
     with contextlib.redirect_stdout(buf):
-        assert main(args + [a for kv in CLI_SET for a in ("--set", kv)]) == 0
-    spec = load_study(CUBE8_SINGLE, CLI_SET).spec
+        assert main(args + [a for kv in overrides for a in ("--set", kv)]) == 0
+    spec = load_study(path, overrides).spec
     settings = planning_settings(spec.settings, "actuator", among=spec.planning)
     return spec, settings, out, buf.getvalue().splitlines()
 
@@ -256,18 +261,7 @@ NO_SECOND = _pair_case(T_FAIL, SP_FIRST, SP_FIRST, broken2=-1)
 def pair_study(tmp_path_factory):
     """``jaxcable study sweeps/cube8_double.toml`` on 28 states: ``(spec, settings, store,
     stdout lines)``."""
-    from jaxcable.cli import main
-    from jaxcable.io.study_file import load_study
-    from jaxcable.recovery.types import planning_settings
-
-    out = tmp_path_factory.mktemp("cube8d") / "c8d.zarr"
-    buf = io.StringIO()
-    args = ["study", str(CUBE8_DOUBLE), "--out", str(out), "--no-progress"]
-    with contextlib.redirect_stdout(buf):
-        assert main(args + [a for kv in PAIR_CLI_SET for a in ("--set", kv)]) == 0
-    spec = load_study(CUBE8_DOUBLE, PAIR_CLI_SET).spec
-    settings = planning_settings(spec.settings, "actuator", among=spec.planning)
-    return spec, settings, out, buf.getvalue().splitlines()
+    return _cli_study(CUBE8_DOUBLE, PAIR_CLI_SET, tmp_path_factory.mktemp("cube8d") / "c8d.zarr")
 
 
 @pytest.fixture(scope="module")
