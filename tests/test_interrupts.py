@@ -4,6 +4,7 @@ traceback and no crash; the store left behind resumes to the one an uninterrupte
 Each moment is tried twice, as two subprocesses at once (10 times until 0.3: the suite must
 stay under 20 min)."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -21,14 +22,14 @@ SWEEP = [
     "sweep",
     FIG5,
     "--set",
-    "grid.x.num=241",
+    "grid.x.num=121",
     "--set",
     "grid.y.num=161",
     "--chunk-items",
     "161",
     "--no-progress",
 ]
-TOTAL = 2 * 241  # chunks (481 columns until 0.3.1: the suite must stay under 20 min)
+TOTAL = 2 * 121  # chunks (481 columns, then 241, until the suite had to fit 20 min)
 RUNS = 2
 
 
@@ -40,9 +41,9 @@ def _done(path: Path) -> int:
         return 0
 
 
-def _interrupt(tmp: Path, args: list[str], moment, sig=signal.SIGINT, timeout=240):
-    """Run the CLI, wait for ``moment(err_text, elapsed)`` to hold, send ``sig``; returns
-    ``(returncode, stderr, moment reached)``."""
+def _interrupt(tmp: Path, args: list[str], moment, sig=signal.SIGINT, timeout=240, env=None):
+    """Run the CLI (in ``env``), wait for ``moment(err_text, elapsed)`` to hold, send ``sig``;
+    returns ``(returncode, stderr, moment reached)``."""
     err_file = tmp / "err.txt"
     with open(err_file, "w") as err:
         proc = subprocess.Popen(
@@ -50,6 +51,7 @@ def _interrupt(tmp: Path, args: list[str], moment, sig=signal.SIGINT, timeout=24
             cwd=ROOT,
             stdout=subprocess.DEVNULL,
             stderr=err,
+            env=env,
         )
         t0 = time.time()
         reached = False
@@ -83,7 +85,7 @@ def _moment(name: str, i: int, path: Path):
         return lambda err, dt: "limit pairs" in err
     if name == "compute":  # a few chunks on disk
         return lambda err, dt: _done(path) >= 3
-    return lambda err, dt: _done(path) >= 150 + 10 * i  # late: a third of the way through
+    return lambda err, dt: _done(path) >= 80 + 10 * i  # late: a third of the way through
 
 
 def _sweep_runs(tmp_path, name: str, sig=signal.SIGINT, runs=RUNS):
@@ -178,6 +180,9 @@ def test_simulate_and_study_interrupted(tmp_path):
             'planning.variants=["actuator"]',
         ],
         lambda err, dt: _done(path) >= 1,
+        # One JAX device, as tests/test_float32.py's float64 study of these states: the same
+        # compiled program (chunks of 16 states, the session's compilation cache serves it).
+        env=dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1"),
     )
     _check(rc, err, resumable=True)
     assert reached

@@ -46,60 +46,69 @@ def _smooth_here(f, x):
     return True
 
 
-def _limit(make, broken, which, actuator=True):
+def _both(broken, actuator=True):
+    """``(robot, r, d, v) -> [a_min, a_max]``: both limits, so that one reverse-mode Jacobian
+    (one compilation per point) gives every derivative of a test."""
+
     def f(robot, r, d, v):
         lim = jc.accel_limits(robot, r, d, v, broken=broken, actuator=actuator)
-        return getattr(lim, which)
+        return jnp.stack([lim.a_min, lim.a_max])
 
     return f
 
 
-@pytest.mark.parametrize("which", ["a_min", "a_max"])
+WHICH = ("a_min", "a_max")
+
+
 @pytest.mark.parametrize("point", list(POINTS))
-@pytest.mark.parametrize("arg", ["r", "d", "v"])
-def test_grad_wrt_state_matches_fd(point, which, arg):
+def test_grad_wrt_state_matches_fd(point):
+    """Both limits w.r.t. the position, the direction and the velocity."""
     make, broken, r, v = POINTS[point]
     robot = make()
     r, v = jnp.array(r), jnp.array(v)
-    d = SP - r
-    args = dict(r=r, d=d, v=v)
-    f = _limit(make, broken, which)
+    args = dict(r=r, d=SP - r, v=v)
+    f = _both(broken)
+    assert bool(jc.accel_limits(robot, r, args["d"], v, broken=broken).feasible)
+    jac = dict(zip(args, jax.jacrev(f, argnums=(1, 2, 3))(robot, *args.values()), strict=True))
+    for arg, x0 in args.items():
+        for k, which in enumerate(WHICH):
 
-    def g(x):
-        return f(robot, **{**args, arg: jnp.asarray(x)})
+            def g(x, arg=arg, k=k):
+                return f(robot, **{**args, arg: jnp.asarray(x)})[k]
 
-    assert bool(jc.accel_limits(robot, r, d, v, broken=broken).feasible)
-    assert _smooth_here(g, args[arg]), "test point sits on an active-set change"
-    np.testing.assert_allclose(
-        jax.grad(g)(args[arg]), _fd_grad(g, args[arg]), rtol=FD_RTOL, atol=1e-6
-    )
+            assert _smooth_here(g, x0), f"{which} d/d{arg}: the point is on an active-set change"
+            np.testing.assert_allclose(
+                jac[arg][k], _fd_grad(g, x0), rtol=FD_RTOL, atol=1e-6, err_msg=f"{which} {arg}"
+            )
 
 
 ROBOT_FIELDS = [f.name for f in dataclasses.fields(jc.CableRobot)]
 
 
-@pytest.mark.parametrize("which", ["a_min", "a_max"])
 @pytest.mark.parametrize("point", list(POINTS))
-def test_grad_wrt_every_robot_parameter_matches_fd(point, which):
+def test_grad_wrt_every_robot_parameter_matches_fd(point):
     make, broken, r, v = POINTS[point]
     robot = make()
     r, v = jnp.array(r), jnp.array(v)
     d = SP - r
-    f = _limit(make, broken, which)
-    grads = jax.grad(lambda rob: f(rob, r, d, v))(robot)
-    nonzero = 0
-    for name in ROBOT_FIELDS:
-        x0 = getattr(robot, name)
+    f = _both(broken)
+    jac = jax.jacrev(lambda rob: f(rob, r, d, v))(robot)
+    for k, which in enumerate(WHICH):
+        nonzero = 0
+        for name in ROBOT_FIELDS:
+            x0 = getattr(robot, name)
 
-        def g(x, name=name):
-            return f(dataclasses.replace(robot, **{name: jnp.asarray(x)}), r, d, v)
+            def g(x, name=name, k=k):
+                return f(dataclasses.replace(robot, **{name: jnp.asarray(x)}), r, d, v)[k]
 
-        assert _smooth_here(g, x0), f"{name}: on an active-set change"
-        got = np.asarray(getattr(grads, name))
-        np.testing.assert_allclose(got, _fd_grad(g, x0), rtol=FD_RTOL, atol=1e-6, err_msg=name)
-        nonzero += np.any(got != 0)
-    # Anchors, mass, gravity and at least one bound always matter.
-    assert nonzero >= 4
+            assert _smooth_here(g, x0), f"{which} {name}: on an active-set change"
+            got = np.asarray(getattr(jac, name))[k]
+            np.testing.assert_allclose(
+                got, _fd_grad(g, x0), rtol=FD_RTOL, atol=1e-6, err_msg=f"{which} {name}"
+            )
+            nonzero += np.any(got != 0)
+        # Anchors, mass, gravity and at least one bound always matter.
+        assert nonzero >= 4, which
 
 
 def test_check_grads_on_paper_case():

@@ -33,13 +33,34 @@ TENSION_TOL = 0.05
 
 
 def _case(r, v, broken=0):
-    # The dtypes of a study's states (``FailureStates.cases``): one compilation for both.
+    # The dtypes of a study's states (``FailureStates.cases``); in the two-failure program's
+    # form with no second failure (``_no_second``).
+    return _no_second(
+        jc.FailureCase(
+            r_fail=jnp.asarray(r, jnp.float64),
+            v_fail=jnp.asarray(v, jnp.float64),
+            t_fail=jnp.asarray(0.5, jnp.float64),
+            sp=jnp.array([1.0, 1.0, 1.0], jnp.float64),
+            broken=jnp.asarray(broken, jnp.int32),
+        )
+    )
+
+
+def _no_second(case):
+    """A one-failure ``case`` for the two-failure program: ``broken2 = -1`` (no second
+    failure, as a study mixing single and pair failures has). The single rollouts of this
+    module all run that program (one 8-cable compilation, ~40 s, for both halves); the
+    one-failure program runs in the study's batch, which the test below compares with them."""
+    f = case.t_fail.dtype
     return jc.FailureCase(
-        r_fail=jnp.asarray(r, jnp.float64),
-        v_fail=jnp.asarray(v, jnp.float64),
-        t_fail=jnp.asarray(0.5, jnp.float64),
-        sp=jnp.array([1.0, 1.0, 1.0], jnp.float64),
-        broken=jnp.asarray(broken, jnp.int32),
+        r_fail=case.r_fail,
+        v_fail=case.v_fail,
+        t_fail=case.t_fail,
+        sp=case.sp,
+        broken=case.broken,
+        broken2=jnp.asarray(-1, jnp.int32),
+        t_fail2=jnp.asarray(case.t_fail, f),
+        sp2=jnp.asarray(case.sp, f),
     )
 
 
@@ -75,7 +96,8 @@ def _cli_study(path, overrides, out):
 @pytest.fixture(scope="module")
 def single(study):
     # The study's robot and settings (the shipped cube8.toml: ROBOT's values, a test below):
-    # one compilation of the single rollout for these cases and the study's states.
+    # the two-failure program with no second failure, as for the pairs below (one
+    # compilation for these cases, the study's states and the pair cases).
     spec, settings, _, _ = study
     return [jax.device_get(jc.simulate(spec.robot, c, settings)) for c in CASES]
 
@@ -107,8 +129,12 @@ def test_an_eight_cable_robot_recovers_within_its_limits(single):
 
 
 def test_eight_cables_batch_equals_single(study, single):
-    """The study's batch (24 states, sharded over the devices) against single rollouts of
-    eight of its states, every metric: flags and counts exactly, values to 1e-9."""
+    """The study's batch (24 states, sharded over the devices: the one-failure program)
+    against single rollouts of eight of its states in the two-failure program with no second
+    failure (``broken2 = -1``, as a study mixing single and pair failures runs them), every
+    metric: flags and counts exactly, values to 1e-7 relative (two programs: the masked
+    limits are exact, the rounding differs). Batch = single within one program: the pair
+    study's test below, and tests/test_studies.py for the 4-cable robot."""
     from jaxcable.io import open_study
 
     spec, settings, out, _ = study
@@ -117,13 +143,13 @@ def test_eight_cables_batch_equals_single(study, single):
     sim = np.flatnonzero(np.asarray(ds.simulated.values, bool))
     assert sim.size >= 16
     for i in sim[:8]:
-        case = jax.tree_util.tree_map(lambda x, i=i: x[i], cases)
+        case = _no_second(jax.tree_util.tree_map(lambda x, i=i: x[i], cases))
         one = jax.device_get(jc.simulate(spec.robot, case, settings)[1])
         for name, value in one._asdict().items():
             got = ds[name].values[i]
             if np.asarray(value).dtype.kind == "f":
                 np.testing.assert_allclose(
-                    got, value, rtol=1e-9, atol=1e-12, equal_nan=True, err_msg=f"{i} {name}"
+                    got, value, rtol=1e-7, atol=1e-9, equal_nan=True, err_msg=f"{i} {name}"
                 )
             else:
                 assert got == value, (i, name, got, value)
@@ -253,8 +279,6 @@ AT_ONCE = _pair_case(T_FAIL, SP_PAIR, SP_PAIR)
 #: The shipped case file of a second failure (cable 1 at 0.3 s, cable 6 at 0.8 s) is this case.
 CUBE8_SECOND_CASE = SWEEPS / "cube8_second_case.toml"
 LATER = _pair_case(T_FAIL2, SP_FIRST, SP_PAIR)
-#: A sample of a two-failure batch with no second failure (broken2 = -1).
-NO_SECOND = _pair_case(T_FAIL, SP_FIRST, SP_FIRST, broken2=-1)
 
 
 @pytest.fixture(scope="module")
@@ -271,7 +295,7 @@ def pair_runs(pair_study):
     spec, settings, _, _ = pair_study
     return {
         name: jax.device_get(jc.simulate(spec.robot, case, settings))
-        for name, case in (("at_once", AT_ONCE), ("later", LATER), ("no_second", NO_SECOND))
+        for name, case in (("at_once", AT_ONCE), ("later", LATER))
     }
 
 
@@ -420,28 +444,6 @@ def test_the_second_failure_case_file(pair_runs, tmp_path):
         with pytest.raises(ConfigError, match=match) as err:
             load_case(CUBE8_SECOND_CASE, [over, "robot.broken=1"])
         assert "\n" not in str(err.value), over
-
-
-def test_no_second_failure_in_a_two_failure_batch_is_the_one_failure_rollout(pair_runs, pair_study):
-    """A sample with ``broken2 = -1`` (as a study mixing single and pair failures makes)
-    equals the one-failure program of the same state: the masked limits are exact."""
-    spec, settings, _, _ = pair_study
-    one = jc.FailureCase(
-        r_fail=NO_SECOND.r_fail,
-        v_fail=NO_SECOND.v_fail,
-        t_fail=NO_SECOND.t_fail,
-        sp=NO_SECOND.sp,
-        broken=NO_SECOND.broken,
-    )
-    _, ref = jax.device_get(jc.simulate(spec.robot, one, settings))
-    _, got = pair_runs["no_second"]
-    for name, value in ref._asdict().items():
-        if np.asarray(value).dtype.kind == "f":
-            np.testing.assert_allclose(
-                getattr(got, name), value, rtol=1e-7, atol=1e-9, equal_nan=True, err_msg=name
-            )
-        else:
-            assert getattr(got, name) == value, (name, getattr(got, name), value)
 
 
 def test_pair_study_through_the_cli(pair_study, pair_runs, tmp_path):

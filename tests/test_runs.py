@@ -27,11 +27,6 @@ ROOT = Path(__file__).resolve().parent.parent
 SMALL = ROOT / "sweeps" / "failure_study_small.toml"
 OVERRIDES = ["states.count=12", 'planning.variants=["actuator"]', "simulation.duration=0.6"]
 CHUNK = 2
-#: Between a CLI process and the Dask workers it starts, floats agree to rounding, not always
-#: bitwise (one metric of one rollout of 12 differed by 5e-12 relative, on this machine);
-#: counts and flags agree exactly. In one process (LocalCluster from here) they are bitwise.
-CROSS_PROCESS_RTOL = 1e-9
-
 distributed = pytest.importorskip("distributed")
 
 
@@ -94,9 +89,8 @@ def _finish(proc, timeout=600) -> tuple[int, str]:
 
 @pytest.fixture(scope="module")
 def cli_cache(tmp_path_factory):
-    """The command-line runs' own compilation cache: they start one JAX device per core, and
-    sharing a cache with this process (one device) was seen to change results in the last
-    bits (5e-12 relative) in a Dask worker; separate caches give equal stores."""
+    """The command-line runs' own compilation cache: they start one JAX device per core (this
+    process has one), and their Dask workers load the plain run's programs from it."""
     return tmp_path_factory.mktemp("cli-xla-cache")
 
 
@@ -105,8 +99,6 @@ def cli_reference(cli_cache, tmp_path_factory):
     """The plain run through the command line (which starts one JAX device per core: the
     runs it is compared with start the same way)."""
     path = tmp_path_factory.mktemp("cli") / "plain.zarr"
-    # (Processes started from the test runner and from a Dask nanny differ in their
-    # environment; one rollout of 12 was seen to differ by 5e-12 relative between them.)
     proc = _cli(path, cache=cli_cache)
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err
@@ -183,6 +175,30 @@ def test_a_second_run_on_a_store_in_use_is_refused(spec, reference, tmp_path):
     _assert_same_store(reference, path)
 
 
+def test_a_worker_takes_the_clients_cache_only_without_one_of_its_own(tmp_path):
+    from jaxcable.runs._worker import apply
+
+    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+    mine = {n: getattr(jax.config, n) for n in names}
+    assert mine["jax_compilation_cache_dir"]  # this session's (tests/conftest.py)
+    client = {"jax_enable_x64": True, names[0]: str(tmp_path / "client"), names[1]: 7.0}
+    try:
+        apply(client)  # a worker with a cache folder of its own keeps it
+        assert {n: getattr(jax.config, n) for n in names} == mine
+        jax.config.update(names[0], None)
+        (tmp_path / "a-file").write_text("")
+        apply({**client, names[0]: str(tmp_path / "a-file" / "xla")})  # cannot be made
+        assert jax.config.jax_compilation_cache_dir is None
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == mine[names[1]]
+        apply(client)  # none of its own: the client's
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "client")
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 7.0
+        assert (tmp_path / "client").is_dir()
+    finally:
+        for n, value in mine.items():
+            jax.config.update(n, value)
+
+
 def test_shard_argument():
     assert parse_shard("0/4") == (0, 4) and parse_shard("3/4") == (3, 4)
     for bad in ("4/4", "-1/2", "1", "a/b", "1/0"):
@@ -234,12 +250,15 @@ def test_dask_local_cluster_equals_the_plain_run_and_survives_a_killed_worker(
 
 @pytest.mark.slow
 def test_workers_flag_through_the_cli(cli_reference, cli_cache, tmp_path):
-    """`jaxcable study ... --workers 2` and the plain run give equal stores."""
+    """`jaxcable study ... --workers 2` and the plain run give equal stores, bitwise: the
+    workers load the programs that the plain run compiled from the client's compilation cache
+    (compiled by the workers themselves, processes that a Dask nanny starts in another
+    environment, one metric of one rollout differed by 5e-12 relative)."""
     out = tmp_path / "w.zarr"
     proc = _cli(out, "--workers", "2", cache=cli_cache)
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err
-    _assert_same_store(cli_reference, out, rtol=CROSS_PROCESS_RTOL)
+    _assert_same_store(cli_reference, out)
 
 
 def _shard(out, k, n, cache):

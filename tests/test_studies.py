@@ -149,9 +149,10 @@ def test_paper_case_as_a_study_state_equals_simulate():
     from jaxcable.report.figures import paper_case_as_study
 
     check = paper_case_as_study(SWEEPS)
-    # In a batch of 8 as alone (batch = single): relative 1e-9 where the value is not
-    # rounding-level, 1e-12 absolute where it is (a shortfall of 1e-14 N).
-    assert check["fields"] >= 70 and check["batch"] == 8
+    # In a batch of 16 (the three variants as data: the small study's compiled chunk) as
+    # alone (batch = single): relative 1e-9 where the value is not rounding-level, 1e-12
+    # absolute where it is (a shortfall of 1e-14 N).
+    assert check["fields"] >= 70 and check["batch"] == 16
     assert check["max_rel_diff"] < 1e-9 and check["max_abs_diff_small"] < 1e-12
 
 

@@ -234,7 +234,7 @@ def test_killed_sweep_resumes_to_an_identical_store(tmp_path):
         "sweep",
         "sweeps/fig5_fig6.toml",
         "--set",
-        "grid.x.num=481",
+        "grid.x.num=241",  # 482 chunks of 161 points
         "--set",
         "grid.y.num=161",
         "--chunk-items",
@@ -251,7 +251,7 @@ def test_killed_sweep_resumes_to_an_identical_store(tmp_path):
     cli.proc.send_signal(signal.SIGKILL)  # a hard interruption: no clean-up runs
     cli.wait()
     done = _done(path)
-    total = 2 * 481
+    total = 2 * 241
     assert 20 <= done < total, f"the sweep was not interrupted mid-way ({done} chunks done)"
     with pytest.raises(StoreError, match="incomplete sweep"):
         open_sweep(path)

@@ -228,10 +228,11 @@ def small():
 
 
 def _run(spec, planning, idx, **settings):
-    """The states ``idx`` of the small study in a batch of 8 (padded with the last), the
-    variant as data as in the study: every run here shares one compilation."""
+    """The states ``idx`` of the small study in a batch of 16 (padded with the last), the
+    variant as data as in the study: every run here shares one compilation, the study's own
+    (its chunks are 16 states: tests/test_studies.py compiles the same program)."""
     idx = np.asarray(idx)
-    padded = np.concatenate([idx, np.repeat(idx[-1:], 8 - len(idx))])
+    padded = np.concatenate([idx, np.repeat(idx[-1:], 16 - len(idx))])
     cases = spec.states.take(padded).cases(jnp.float64)
     st = planning_settings(spec.settings, planning, among=spec.planning)
     st = dataclasses.replace(st, **settings)
@@ -288,14 +289,15 @@ def test_the_state_simulated_is_the_state_stored(small):
     nominal phase started outside the workspace and its clipped commands moved it)."""
     spec = small
     cases = spec.states.take(np.asarray([25, 11])).cases(jnp.float64)
-    traj, _ = ro.rollout(
-        spec.robot, cases, planning_settings(spec.settings, "actuator"), record=True
-    )
+    # (One state at a time: the paper case's compiled rollout, the same settings and robot.)
+    settings = planning_settings(spec.settings, "actuator")
     for b in range(2):
-        k = int(round(float(cases.t_fail[b]) * 1000)) - 1  # the sample at t = t_fail
-        assert float(traj.t[b, k]) == pytest.approx(float(cases.t_fail[b]))
-        np.testing.assert_allclose(traj.r[b, k], cases.r_fail[b], atol=1e-6)
-        np.testing.assert_allclose(traj.v[b, k], cases.v_fail[b], atol=1e-6)
+        case = jax.tree_util.tree_map(lambda x, b=b: x[b], cases)
+        traj, _ = jc.simulate(spec.robot, case, settings)
+        k = int(round(float(case.t_fail) * 1000)) - 1  # the sample at t = t_fail
+        assert float(traj.t[k]) == pytest.approx(float(case.t_fail))
+        np.testing.assert_allclose(traj.r[k], case.r_fail, atol=1e-6)
+        np.testing.assert_allclose(traj.v[k], case.v_fail, atol=1e-6)
 
 
 def test_one_tolerance_policy(small):

@@ -281,22 +281,27 @@ def case_from_dict(
     else:  # both at once: the first cable's SP is never aimed at
         sp, sp_source = second[2], second[3]
     settings = settings_from_tables(data, source)
+    # The dtypes of a study's states (``FailureStates.cases``: the robot's floats, int32
+    # cables), so that a case from a file and a study's state run the same compiled program.
+    f = robot.anchors.dtype
     extra = {}
     if second is not None:
         cable2, t_fail2, sp2, sp2_source = second
         extra = dict(
-            broken2=jnp.asarray(cable2 - 1), t_fail2=jnp.asarray(t_fail2), sp2=jnp.asarray(sp2)
+            broken2=jnp.asarray(cable2 - 1, jnp.int32),
+            t_fail2=jnp.asarray(t_fail2, f),
+            sp2=jnp.asarray(sp2, f),
         )
         if sp2_source != "explicit":
             keymap["sp2"] = ("second_failure", "safe_pose", "height")
         sp_source = f"{sp_source}; after the second failure {sp2_source}"
     try:
         case = FailureCase(
-            r_fail=jnp.asarray(r_fail),
-            v_fail=jnp.asarray(v_fail),
-            t_fail=jnp.asarray(t_fail),
-            sp=jnp.asarray(sp),
-            broken=jnp.asarray(broken - 1),
+            r_fail=jnp.asarray(r_fail, f),
+            v_fail=jnp.asarray(v_fail, f),
+            t_fail=jnp.asarray(t_fail, f),
+            sp=jnp.asarray(sp, f),
+            broken=jnp.asarray(broken - 1, jnp.int32),
             **extra,
         )
         check_case(robot, case, settings)

@@ -25,7 +25,7 @@ from jaxcable.io.sweep_file import load_sweep
 from jaxcable.limits.workspace import slice_mask
 from jaxcable.recovery.dataset import summary_dict, trajectory_dataset
 from jaxcable.recovery.rollout import line_rollout, simulate
-from jaxcable.recovery.types import Settings
+from jaxcable.recovery.types import PLANNING_NAMES, Settings
 from jaxcable.report import comparison, plots
 from jaxcable.runs import run_study, run_sweep
 from jaxcable.studies.engine import compute as compute_study
@@ -178,9 +178,11 @@ def _recovery_figures(sweeps: Path, out_dir: Path, log) -> str:
     return comparison.recovery_markdown(runs, fig8)
 
 
-def paper_case_as_study(sweeps, batch: int = 8) -> dict:
+def paper_case_as_study(sweeps, batch: int = 16) -> dict:
     r"""The paper case rolled out as state 0 of a failure study of ``batch`` states (the batch
-    path; the others are seeded failure states of the same robot) against
+    path; the others are seeded failure states of the same robot), with the three planning
+    variants as a study runs them (the variant as data: with 16 states, the compiled chunk of
+    ``sweeps/failure_study_small.toml``), its ``actuator`` row against
     :func:`jaxcable.simulate` (a batch of one). Returns ``{"fields", "batch", "exact",
     "max_rel_diff", "small", "max_abs_diff_small"}``: the largest ``|a - b| / |b|`` over the
     metrics with ``|b| >= SMALL`` (flags, counts, NaN and zero must match exactly: a mismatch
@@ -208,10 +210,10 @@ def paper_case_as_study(sweeps, batch: int = 8) -> dict:
         robot=loaded.robot,
         states=states,
         settings=loaded.settings,
-        planning=("actuator",),
+        planning=tuple(PLANNING_NAMES),  # "actuator" first, as in the shipped studies
         sp={int(case.broken): np.asarray(case.sp)},
     )
-    ds = compute_study(spec, batch)
+    ds = compute_study(spec, batch).sel(planning="actuator")
     one = summary_dict(simulate(loaded.robot, case, loaded.settings)[1])
     worst, worst_abs, exact, small = 0.0, 0.0, 0, 0
     for name, value in one.items():

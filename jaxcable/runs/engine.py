@@ -82,12 +82,16 @@ def parse_shard(text: str) -> tuple[int, int]:
     return k, n
 
 
-#: The client's JAX settings that a Dask worker takes when it starts (float64). Not the
-#: persistent compilation cache: with the CLI's cache shared into the workers, one rollout of
-#: 12 came back different in the last bits (5e-12 relative, final_position_error_m) from the
-#: plain run, and without it the stores are equal bitwise (measured on this machine; not
-#: understood yet). Each worker compiles its programs itself.
-_JAX_SETTINGS = ("jax_enable_x64",)
+#: The client's JAX settings that a Dask worker takes when it starts: float64, and the
+#: client's compilation cache (:mod:`jaxcable.runs._worker`). Programs that the workers
+#: compiled themselves gave stores that differed from the plain run's in the last bits (5e-12
+#: relative, one metric of one rollout of 12: a worker process starts in another environment);
+#: loading the programs the client compiled, the stores are equal bitwise (tests/test_runs.py).
+_JAX_SETTINGS = (
+    "jax_enable_x64",
+    "jax_compilation_cache_dir",
+    "jax_persistent_cache_min_compile_time_secs",
+)
 
 
 def _jax_settings() -> dict:
@@ -98,11 +102,9 @@ def _jax_settings() -> dict:
 
 def _dask_chunk(source, path: str, layout: ResultLayout, k: int, settings: dict) -> int:
     """One Dask task: compute chunk ``k`` on the worker, write it, record it done."""
-    import jax
+    from jaxcable.runs._worker import apply
 
-    for name, value in settings.items():
-        if value is not None and getattr(jax.config, name) != value:
-            jax.config.update(name, value)
+    apply(settings)
     for kk, region, values in source.iter_chunks(layout, [k]):
         write_chunk(path, layout, kk, region, values)
     return k
