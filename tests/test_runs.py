@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from jaxcable.errors import InputError
+from jaxcable.errors import InputError, StoreError
 from jaxcable.io.store import StoreInUse, chunks_done, open_study, store_lock
 from jaxcable.io.study_file import load_study
 from jaxcable.runs import CallbackProgress, parse_shard, run_study
@@ -199,6 +199,40 @@ def test_a_worker_takes_the_clients_cache_only_without_one_of_its_own(tmp_path):
             jax.config.update(n, value)
 
 
+def test_a_store_that_another_run_is_creating_is_waited_for(spec, tmp_path):
+    """A shard that starts while another creates the store (its lock files there, the store
+    half made under the init lock) waits for it and joins, instead of refusing a folder that
+    is "not a jaxcable store" (seen once in three runs of the two-shard test below)."""
+    from jaxcable.io.store import prepare_store
+    from jaxcable.studies.engine import study_layout
+
+    path = tmp_path / "s.zarr"
+    layout = study_layout(spec, CHUNK)
+    half_made = threading.Event()
+
+    def creator():
+        with store_lock(path, "run", shared=True), store_lock(path, "init", wait=True):
+            (path / "zarr.json").write_text("{}")  # zarr's metadata first, our attributes later
+            half_made.set()
+            time.sleep(1.0)
+            (path / "zarr.json").unlink()
+            prepare_store(layout, path, what="study")
+
+    thread = threading.Thread(target=creator)
+    thread.start()
+    assert half_made.wait(30)
+    rep = run_study(spec, path, chunk_states=CHUNK, progress=False, shard=(1, 2))
+    thread.join()
+    assert rep.computed == 3 and chunks_done(path)[1::2].all() and not chunks_done(path).all()
+    # A folder of someone else's with such content is still refused at once.
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "zarr.json").write_text("{}")
+    with pytest.raises(StoreError, match="not a jaxcable store"):
+        run_study(spec, other, chunk_states=CHUNK, progress=False, shard=(1, 2))
+    assert sorted(e.name for e in other.iterdir()) == ["zarr.json"]
+
+
 def test_shard_argument():
     assert parse_shard("0/4") == (0, 4) and parse_shard("3/4") == (3, 4)
     for bad in ("4/4", "-1/2", "1", "a/b", "1/0"):
@@ -274,9 +308,12 @@ def test_two_shards_one_killed_and_rerun_give_the_same_store(cli_reference, cli_
     while time.monotonic() < deadline:  # kill shard 1 once it has written a chunk of its own
         if _done_or_none(out) is not None and _done_or_none(out)[1::2].sum() >= 1:
             break
+        if second.poll() is not None:  # it ended by itself: say why below
+            break
         time.sleep(0.05)
     second.send_signal(signal.SIGKILL)
-    assert _finish(second, 60)[0] == -signal.SIGKILL
+    rc, err = _finish(second, 60)
+    assert rc == -signal.SIGKILL, err
     rc, err = _finish(first, 300)
     assert rc == 0, err
     done = chunks_done(out)

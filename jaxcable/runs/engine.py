@@ -33,8 +33,9 @@ import time
 from pathlib import Path
 
 from jaxcable.chunks import ResultLayout
-from jaxcable.errors import InputError
+from jaxcable.errors import InputError, StoreError
 from jaxcable.io.store import (
+    LOCK_PREFIX,
     StoreReport,
     check_output,
     finish_store,
@@ -161,6 +162,13 @@ def _run_dask(source, path, layout, todo, progress: Progress, target, client) ->
     return done
 
 
+def _made_by_a_run(path: Path) -> bool:
+    """Whether the folder ``path`` holds the lock files of a jaxcable run."""
+    return path.is_dir() and any(
+        e.name.startswith(LOCK_PREFIX) and e.name.endswith(".lock") for e in path.iterdir()
+    )
+
+
 def run_chunks(
     layout: ResultLayout,
     path: str | Path,
@@ -201,7 +209,16 @@ def run_chunks(
         raise InputError("shard: overwrite would erase the other shards' work; drop it")
     meter = as_progress(progress)
     # Before any lock file: a file or a foreign folder at ``path`` is refused untouched.
-    check_output(path, overwrite=overwrite, expect=layout.format)
+    try:
+        check_output(path, overwrite=overwrite, expect=layout.format)
+    except StoreError:
+        # Unless another run is creating the store there right now (a shard started at the
+        # same moment: its lock files are in the folder, and it holds the init lock while the
+        # store is half made): wait for it, then the same check.
+        if not _made_by_a_run(path):
+            raise
+        with store_lock(path, "init", wait=True):
+            check_output(path, overwrite=overwrite, expect=layout.format)
     existed = path.exists()
     ours = {e.name for e in path.iterdir()} if existed else set()  # the lock files already there
     with contextlib.ExitStack() as stack:
