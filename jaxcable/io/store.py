@@ -70,6 +70,7 @@ __all__ = [
     "decode_planning",
     "PROGRESS_GROUP",
     "LOCK_PREFIX",
+    "has_lock_files",
 ]
 
 #: The sub-group holding the resume record (hidden from the dataset view).
@@ -141,6 +142,12 @@ def _quiet_locks():
 
 def _own_lock(name: str) -> bool:
     return name.startswith(LOCK_PREFIX) and name.endswith(".lock")
+
+
+def has_lock_files(path: str | Path) -> bool:
+    """Whether the folder ``path`` holds the lock files of a jaxcable run."""
+    path = Path(path)
+    return path.is_dir() and any(_own_lock(e.name) for e in path.iterdir())
 
 
 def _foreign_entries(path: Path) -> list[str]:

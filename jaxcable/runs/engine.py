@@ -35,10 +35,10 @@ from pathlib import Path
 from jaxcable.chunks import ResultLayout
 from jaxcable.errors import InputError, StoreError
 from jaxcable.io.store import (
-    LOCK_PREFIX,
     StoreReport,
     check_output,
     finish_store,
+    has_lock_files,
     prepare_store,
     remove_lock_files,
     store_lock,
@@ -162,13 +162,6 @@ def _run_dask(source, path, layout, todo, progress: Progress, target, client) ->
     return done
 
 
-def _made_by_a_run(path: Path) -> bool:
-    """Whether the folder ``path`` holds the lock files of a jaxcable run."""
-    return path.is_dir() and any(
-        e.name.startswith(LOCK_PREFIX) and e.name.endswith(".lock") for e in path.iterdir()
-    )
-
-
 def run_chunks(
     layout: ResultLayout,
     path: str | Path,
@@ -215,7 +208,7 @@ def run_chunks(
         # Unless another run is creating the store there right now (a shard started at the
         # same moment: its lock files are in the folder, and it holds the init lock while the
         # store is half made): wait for it, then the same check.
-        if not _made_by_a_run(path):
+        if not has_lock_files(path):
             raise
         with store_lock(path, "init", wait=True):
             check_output(path, overwrite=overwrite, expect=layout.format)
