@@ -202,8 +202,10 @@ def test_a_worker_takes_the_clients_cache_only_without_one_of_its_own(tmp_path):
 def test_a_store_that_another_run_is_creating_is_waited_for(spec, tmp_path):
     """A shard that starts while another creates the store (its lock files there, the store
     half made under the init lock) waits for it and joins, instead of refusing a folder that
-    is "not a jaxcable store" (seen once in three runs of the two-shard test below)."""
-    from jaxcable.io.store import prepare_store
+    is "not a jaxcable store" (seen once in three runs of the two-shard test below). The
+    CLI's early check (``check_output``, before any work) waits the same way: it refused the
+    folder in a later run of that test."""
+    from jaxcable.io.store import check_output, prepare_store
     from jaxcable.studies.engine import study_layout
 
     path = tmp_path / "s.zarr"
@@ -221,6 +223,7 @@ def test_a_store_that_another_run_is_creating_is_waited_for(spec, tmp_path):
     thread = threading.Thread(target=creator)
     thread.start()
     assert half_made.wait(30)
+    assert check_output(path, expect=layout.format) == "resume"  # the CLI's check: waited
     rep = run_study(spec, path, chunk_states=CHUNK, progress=False, shard=(1, 2))
     thread.join()
     assert rep.computed == 3 and chunks_done(path)[1::2].all() and not chunks_done(path).all()
@@ -230,6 +233,8 @@ def test_a_store_that_another_run_is_creating_is_waited_for(spec, tmp_path):
     (other / "zarr.json").write_text("{}")
     with pytest.raises(StoreError, match="not a jaxcable store"):
         run_study(spec, other, chunk_states=CHUNK, progress=False, shard=(1, 2))
+    with pytest.raises(StoreError, match="not a jaxcable store"):
+        check_output(other, expect=layout.format)
     assert sorted(e.name for e in other.iterdir()) == ["zarr.json"]
 
 

@@ -170,8 +170,22 @@ def check_output(path: str | Path, *, overwrite: bool = False, expect: str | Non
     of format ``expect``: the caller checks its fingerprint) or ``"replace"`` (a jaxcable store
     that ``overwrite`` allows to replace). A file, a folder that is not a jaxcable store, or a
     store with foreign files in it is refused, ``overwrite`` or not; so is a location whose
-    parent is a file or cannot be written."""
+    parent is a file or cannot be written.
+
+    A store that another run is creating right now (a shard started at the same moment: its
+    lock files are in the folder, and it holds the ``init`` lock while the store is half made)
+    is waited for, then checked again: the library's run and the CLI's early check alike."""
     path = Path(path)
+    try:
+        return _check_output(path, overwrite, expect)
+    except StoreError:
+        if not has_lock_files(path):
+            raise
+        with store_lock(path, "init", wait=True):
+            return _check_output(path, overwrite, expect)
+
+
+def _check_output(path: Path, overwrite: bool, expect: str | None) -> str:
     fix, cli_fix = _fix("")
     for parent in [path, *path.parents]:
         if parent.exists():

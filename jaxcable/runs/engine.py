@@ -33,12 +33,11 @@ import time
 from pathlib import Path
 
 from jaxcable.chunks import ResultLayout
-from jaxcable.errors import InputError, StoreError
+from jaxcable.errors import InputError
 from jaxcable.io.store import (
     StoreReport,
     check_output,
     finish_store,
-    has_lock_files,
     prepare_store,
     remove_lock_files,
     store_lock,
@@ -201,17 +200,9 @@ def run_chunks(
     if shard is not None and overwrite:
         raise InputError("shard: overwrite would erase the other shards' work; drop it")
     meter = as_progress(progress)
-    # Before any lock file: a file or a foreign folder at ``path`` is refused untouched.
-    try:
-        check_output(path, overwrite=overwrite, expect=layout.format)
-    except StoreError:
-        # Unless another run is creating the store there right now (a shard started at the
-        # same moment: its lock files are in the folder, and it holds the init lock while the
-        # store is half made): wait for it, then the same check.
-        if not has_lock_files(path):
-            raise
-        with store_lock(path, "init", wait=True):
-            check_output(path, overwrite=overwrite, expect=layout.format)
+    # Before any lock file: a file or a foreign folder at ``path`` is refused untouched (a
+    # store that another run is creating right now is waited for: check_output).
+    check_output(path, overwrite=overwrite, expect=layout.format)
     existed = path.exists()
     ours = {e.name for e in path.iterdir()} if existed else set()  # the lock files already there
     with contextlib.ExitStack() as stack:
