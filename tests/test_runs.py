@@ -309,18 +309,24 @@ def test_two_shards_one_killed_and_rerun_give_the_same_store(cli_reference, cli_
     cache = cli_cache
     out = tmp_path / "s.zarr"
     first, second = _shard(out, 0, 2, cache), _shard(out, 1, 2, cache)
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline:  # kill shard 1 once it has written a chunk of its own
-        if _done_or_none(out) is not None and _done_or_none(out)[1::2].sum() >= 1:
-            break
-        if second.poll() is not None:  # it ended by itself: say why below
-            break
-        time.sleep(0.05)
-    second.send_signal(signal.SIGKILL)
-    rc, err = _finish(second, 60)
-    assert rc == -signal.SIGKILL, err
-    rc, err = _finish(first, 300)
-    assert rc == 0, err
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:  # kill shard 1 once it has written a chunk
+            if _done_or_none(out) is not None and _done_or_none(out)[1::2].sum() >= 1:
+                break
+            if second.poll() is not None:  # it ended by itself: say why below
+                break
+            time.sleep(0.05)
+        second.send_signal(signal.SIGKILL)
+        rc, err = _finish(second, 60)
+        assert rc == -signal.SIGKILL, err
+        rc, err = _finish(first, 300)
+        assert rc == 0, err
+    finally:  # a failure above leaves no process behind (its warning would fail a later test)
+        for proc in (first, second):
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
     done = chunks_done(out)
     assert done[0::2].all() and not done.all()  # shard 0 finished; shard 1 did not
     rc, err = _finish(_shard(out, 1, 2, cache), 300)
