@@ -2,8 +2,9 @@
 worker processes, and as the shards of a job array; faults kill real processes (SIGKILL).
 
 A tiny study keeps it fast: 12 failure states of the small study, one planning variant, two
-states per chunk (6 chunks). Every process shares one persistent compilation cache (a
-temporary folder), so each program compiles once for the whole test module."""
+states per chunk (6 chunks). This process and the Dask workers share the session's persistent
+compilation cache; the command-line runs (one JAX device per core) share one of their own, so
+each program compiles once for the whole test module."""
 
 import os
 import signal
@@ -31,17 +32,15 @@ distributed = pytest.importorskip("distributed")
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("xla-cache")
-    old = (
-        jax.config.jax_compilation_cache_dir,
-        jax.config.jax_persistent_cache_min_compile_time_secs,
-    )
-    jax.config.update("jax_compilation_cache_dir", str(folder))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    yield folder
-    jax.config.update("jax_compilation_cache_dir", old[0])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", old[1])
+def cache():
+    """The session's compilation cache (tests/conftest.py), which the Dask workers take from
+    this process. Not a folder of this module's own: JAX fixes its cache at the first
+    compilation of the process, so a later change of ``jax_compilation_cache_dir`` would send
+    the workers a folder that this process never writes (each worker then compiled the
+    rollout itself, ~35 s each)."""
+    folder = jax.config.jax_compilation_cache_dir
+    assert folder and Path(folder).is_dir()
+    return Path(folder)
 
 
 @pytest.fixture(scope="module")
