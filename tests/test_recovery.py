@@ -42,6 +42,36 @@ def test_residual_workspace_and_barycentre(paper):
     assert bool(static_equilibrium(paper, pts[2], None))  # intact: holdable
 
 
+def test_slices_are_remembered_by_value(paper, monkeypatch):
+    """A slice asked for again (a study's safe poses, its plots, its checks) is not computed
+    again; another robot, height or broken cable is, and a returned array can be changed
+    without changing the next answer."""
+    from jaxcable.limits import workspace
+
+    calls = []
+    real = workspace.static_equilibrium
+    monkeypatch.setattr(
+        workspace, "static_equilibrium", lambda *a, **k: calls.append(1) or real(*a, **k)
+    )
+    monkeypatch.setattr(workspace, "_SLICES", {})
+    xs, ys, mask = workspace.slice_mask(paper, 0.3, 2, n=41)
+    assert len(calls) == 1
+    mask[:] = False  # the caller's copy
+    again = workspace.slice_mask(jc.paper_robot(), 0.3, jnp.asarray(2), n=41)  # equal values
+    assert len(calls) == 1 and again[2].any()
+    np.testing.assert_array_equal(again[0], xs)
+    for other in (
+        (jc.paper_robot(mass=1.5), 0.3, 2),
+        (paper, 0.35, 2),
+        (paper, 0.3, 1),
+        (paper, 0.3, None),
+    ):
+        before = len(calls)
+        fresh = workspace.slice_mask(*other, n=41)
+        assert len(calls) == before + 1, other  # a new input: computed
+        np.testing.assert_array_equal(fresh[2], workspace._slice_mask(*other, 41, False)[2])
+
+
 # ------------------------------------------------------------------ plant
 
 

@@ -49,7 +49,42 @@ def static_equilibrium(robot: CableRobot, r, broken=None, *, bounded: bool = Tru
 def slice_mask(robot: CableRobot, z: float, broken=None, *, n: int = 241, bounded: bool = False):
     r"""The horizontal slice at height ``z`` of the (residual) workspace over the anchors'
     bounding box, ``n`` points along x (y in proportion). Returns ``(xs, ys, mask)`` with
-    ``mask[i, j]`` for ``(xs[i], ys[j])``."""
+    ``mask[i, j]`` for ``(xs[i], ys[j])``.
+
+    Remembered per process for the last :data:`_SLICES_KEPT` inputs (the robot's values, not
+    its identity): a study's safe poses, its plots and its checks ask for the same slices, and
+    one slice of an 8-cable robot with two cables broken is ~1 s of exact limits (241 x 241
+    points)."""
+    key = _slice_key(robot, z, broken, n, bounded)
+    if key is None:  # traced values: nothing to remember
+        return _slice_mask(robot, z, broken, n, bounded)
+    if key not in _SLICES:
+        if len(_SLICES) >= _SLICES_KEPT:
+            _SLICES.pop(next(iter(_SLICES)))
+        _SLICES[key] = _slice_mask(robot, z, broken, n, bounded)
+    return tuple(a.copy() for a in _SLICES[key])
+
+
+#: How many slices :func:`slice_mask` remembers (~60 kB each at the default ``n``).
+_SLICES_KEPT = 128
+_SLICES: dict = {}
+
+
+def _slice_key(robot, z, broken, n, bounded):
+    try:
+        leaves, tree = jax.tree_util.tree_flatten(robot)
+        values = tuple(
+            (str(np.asarray(x).dtype), np.shape(x), np.asarray(x).tobytes()) for x in leaves
+        )
+        b = None if broken is None else np.asarray(broken)
+        b = None if b is None else (str(b.dtype), b.shape, b.tobytes())
+        x64 = bool(jax.config.jax_enable_x64)  # the precision the kernel runs in
+        return (str(tree), values, float(z), b, int(n), bool(bounded), x64)
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError, TypeError):
+        return None
+
+
+def _slice_mask(robot, z, broken, n, bounded):
     a = np.asarray(robot.anchors)
     lo, hi = a.min(axis=0), a.max(axis=0)
     ny = max(int(round(n * (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-12))), 2)
