@@ -1043,12 +1043,17 @@ class LineTrace(NamedTuple):
     replans: jax.Array
 
 
-@jax.jit
 def line_rollout(robot, r0, v0, sp, broken, settings: Settings = DEFAULT_SETTINGS) -> LineTrace:
     r"""The straight-line planner alone with ideal tracking: the end effector moves exactly with
     the commanded acceleration along the line (no plant, no lateral error), at the control rate,
     for ``settings.duration``; after the line it holds with PD on the SP. This isolates the
-    three scenarios of Fig. 4 / Fig. 8."""
+    three scenarios of Fig. 4 / Fig. 8. Jitted; ``broken`` (a 0-based index) is taken as int32,
+    as in a case, so that a Python ``int`` and a case's cable run one compiled program."""
+    return _line_rollout(robot, r0, v0, sp, jnp.asarray(broken, jnp.int32), settings)
+
+
+@jax.jit
+def _line_rollout(robot, r0, v0, sp, broken, settings: Settings) -> LineTrace:
     dt = 1.0 / settings.rate
     dtype = robot.anchors.dtype
     lim = _limits_fn(robot, jnp.asarray(broken), settings)
