@@ -278,7 +278,9 @@ def test_rollout_off_is_unchanged_and_a_slow_motor_saturates(monkeypatch):
     jax.clear_caches()
     traj, summ = jc.simulate(cf.robot, cf.case, cf.settings)
     # With a slow motor (the end effector moves at ~0.64 m/s: ~16 rad/s at rho = 0.04 m).
-    slow_traj, slow = jc.simulate(cf.robot.replace(omega_0=20.0), cf.case, cf.settings)
+    # (Per motor, as in the file: the paper case's compiled program, not one for a scalar.)
+    slow_robot = cf.robot.replace(omega_0=jnp.full_like(cf.robot.omega_0, 20.0))
+    slow_traj, slow = jc.simulate(slow_robot, cf.case, cf.settings)
     with monkeypatch.context() as mp:
         _without_speed_step(mp)
         ref_traj, ref = jc.simulate(cf.robot, cf.case, cf.settings)
