@@ -70,7 +70,6 @@ __all__ = [
     "decode_planning",
     "PROGRESS_GROUP",
     "LOCK_PREFIX",
-    "has_lock_files",
 ]
 
 #: The sub-group holding the resume record (hidden from the dataset view).
@@ -144,9 +143,8 @@ def _own_lock(name: str) -> bool:
     return name.startswith(LOCK_PREFIX) and name.endswith(".lock")
 
 
-def has_lock_files(path: str | Path) -> bool:
+def _has_lock_files(path: Path) -> bool:
     """Whether the folder ``path`` holds the lock files of a jaxcable run."""
-    path = Path(path)
     return path.is_dir() and any(_own_lock(e.name) for e in path.iterdir())
 
 
@@ -179,7 +177,7 @@ def check_output(path: str | Path, *, overwrite: bool = False, expect: str | Non
     try:
         return _check_output(path, overwrite, expect)
     except StoreError:
-        if not has_lock_files(path):
+        if not _has_lock_files(path):
             raise
         with store_lock(path, "init", wait=True):
             return _check_output(path, overwrite, expect)

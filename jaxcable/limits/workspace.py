@@ -73,13 +73,12 @@ _SLICES: dict = {}
 def _slice_key(robot, z, broken, n, bounded):
     try:
         leaves, tree = jax.tree_util.tree_flatten(robot)
-        values = tuple(
-            (str(np.asarray(x).dtype), np.shape(x), np.asarray(x).tobytes()) for x in leaves
-        )
-        b = None if broken is None else np.asarray(broken)
-        b = None if b is None else (str(b.dtype), b.shape, b.tobytes())
+        arrays = [np.asarray(x) for x in leaves]
+        if broken is not None:
+            arrays.append(np.asarray(broken))
+        values = tuple((str(a.dtype), a.shape, a.tobytes()) for a in arrays)
         x64 = bool(jax.config.jax_enable_x64)  # the precision the kernel runs in
-        return (str(tree), values, float(z), b, int(n), bool(bounded), x64)
+        return (str(tree), values, broken is None, float(z), int(n), bool(bounded), x64)
     except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError, TypeError):
         return None
 

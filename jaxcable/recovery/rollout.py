@@ -1056,7 +1056,7 @@ def line_rollout(robot, r0, v0, sp, broken, settings: Settings = DEFAULT_SETTING
 def _line_rollout(robot, r0, v0, sp, broken, settings: Settings) -> LineTrace:
     dt = 1.0 / settings.rate
     dtype = robot.anchors.dtype
-    lim = _limits_fn(robot, jnp.asarray(broken), settings)
+    lim = _limits_fn(robot, broken, settings)
     line, _ = line_plan_checked(lim, r0, v0, sp, jnp.zeros((), dtype))
     d_first = line.d
 
