@@ -15,6 +15,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "jaxcable"
 LAYERS = {
     "jaxcable._version": 0,
     "jaxcable.errors": 0,
+    "jaxcable.xla": 0.5,  # compile options of the rollout programs (jax.jit's compiler_options)
     "jaxcable.parallel": 0.5,
     "jaxcable.chunks": 0.5,
     "jaxcable.batching": 0.5,

@@ -1,6 +1,7 @@
 r"""Sensitivity: elasticities ``d log metric / d log param`` of batch metrics with respect to
-every robot, actuator and strategy float, by forward-mode Jacobians, each checked against a
-central finite difference through the same batch.
+every robot, actuator and strategy float, by forward-mode derivatives (one JVP per
+parameter), each checked against a central finite difference through the same compiled batch
+program.
 
 A parameter is scaled by a factor ``s`` (``p -> s p``, at ``s = 1``); the elasticity is
 ``(1 / M) dM/ds``. Per-cable fields are scaled together (all cables); the anchors are scaled
@@ -31,6 +32,7 @@ from jaxcable.limits import accel_limits
 from jaxcable.model.robot import CableRobot
 from jaxcable.recovery.rollout import rollout
 from jaxcable.recovery.types import FailureCase, Settings
+from jaxcable.xla import jit_rollout
 
 __all__ = [
     "ROBOT_PARAMS",
@@ -154,21 +156,31 @@ def elasticities(
     progress: Callable[[str], None] | None = None,
 ) -> Sensitivity:
     r"""The elasticities of :data:`METRICS` (batch means over ``cases``) with respect to
-    ``names`` (default :func:`parameters`): one forward-mode Jacobian, and a central finite
-    difference per parameter (``2 P`` batch rollouts, the same jitted function)."""
+    ``names`` (default :func:`parameters`): one forward-mode derivative (JVP) per parameter,
+    each beside a central finite difference (``2 P`` batch rollouts).
+
+    Everything runs through one compiled program, ``(s, e) -> (f(s), f'(s) e)``: the
+    Jacobian's columns are its JVPs along the unit vectors, the values and the finite
+    differences its primal output (tangent 0). Measured (2026-12-22, 6 states, 3 parameters,
+    2-core CPU): ``jit(jacfwd(f))`` compiled in 72 s and the JVP in 46 s, beside the
+    ``jit(f)`` of the finite differences (~20-36 s) that it now replaces; a JVP costs ~2-3
+    rollouts to run, small beside the compilations at the sizes of a sensitivity study.
+    """
     names = parameters(robot, settings) if names is None else tuple(names)
-    f = jax.jit(metric_fn(robot, cases, settings, names, weights))
-    ones = jnp.ones(len(names))
+    f = metric_fn(robot, cases, settings, names, weights)
+    fj = jit_rollout(lambda s, e: jax.jvp(f, (s,), (e,)))
+    p = len(names)
+    ones, eye = np.ones(p), np.eye(p)
     say = progress or (lambda msg: None)
-    say(f"forward-mode Jacobian over {len(names)} parameters")
-    values = np.asarray(f(ones))
-    jac = np.asarray(jax.jit(jax.jacfwd(f))(ones))
+    say(f"forward-mode derivatives over {p} parameters")
+    values = np.asarray(fj(ones, np.zeros(p))[0])
+    jac = np.empty((len(METRICS), p))
     fd = np.empty_like(jac)
     for j, name in enumerate(names):
-        say(f"finite difference {j + 1}/{len(names)}: {name}")
-        e = np.zeros(len(names))
-        e[j] = h
-        fd[:, j] = (np.asarray(f(ones + e)) - np.asarray(f(ones - e))) / (2 * h)
+        say(f"parameter {j + 1}/{p}: {name} (derivative, finite difference)")
+        jac[:, j] = np.asarray(fj(ones, eye[j])[1])
+        plus, minus = (np.asarray(fj(ones + sign * h * eye[j], np.zeros(p))[0]) for sign in (1, -1))
+        fd[:, j] = (plus - minus) / (2 * h)
     with np.errstate(divide="ignore", invalid="ignore"):
         el, el_fd = jac / values[:, None], fd / values[:, None]
     agree = np.abs(el - el_fd) <= 1e-3 + 1e-2 * np.abs(el_fd)

@@ -59,6 +59,7 @@ from jaxcable.recovery.rollout import rollout
 from jaxcable.recovery.types import FailureCase
 from jaxcable.studies.engine import compute
 from jaxcable.studies.spec import StudySpec
+from jaxcable.xla import jit_rollout
 
 __all__ = [
     "KINDS",
@@ -257,7 +258,7 @@ def _terms_jacobian(kind: str, temperature: float, weights: CostWeights):
         q = _terms(kind, temperature, weights, summary)
         return q, q
 
-    @jax.jit
+    @jit_rollout
     def core(robot, settings, cases):
         shift = jnp.zeros(3, cases.sp.dtype)
         return jax.jacfwd(per_state, argnums=3, has_aux=True)(robot, settings, cases, shift)
@@ -297,7 +298,7 @@ def value_and_grad(spec: TuneSpec, separable: bool | None = None):
 
         jac = jax.jacfwd(f, has_aux=True)
 
-        @jax.jit
+        @jit_rollout
         def vg(x):
             grad, value = jac(x)
             return value, grad

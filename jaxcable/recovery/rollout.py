@@ -125,6 +125,7 @@ from jaxcable.recovery.types import (
     Settings,
     Trajectory,
 )
+from jaxcable.xla import jit_rollout
 
 __all__ = [
     "rollout",
@@ -911,7 +912,7 @@ def _step(robot, settings, block, cases, l0, carry: Carry, k, record: bool):
     return new, out
 
 
-@partial(jax.jit, static_argnames=("record", "block"))
+@partial(jit_rollout, static_argnames=("record", "block"))
 def rollout(
     robot: CableRobot,
     cases: FailureCase,
@@ -976,7 +977,7 @@ def _as_batch(robot, cases: FailureCase) -> FailureCase:
     )
 
 
-@jax.jit
+@jit_rollout
 def simulate(robot: CableRobot, case: FailureCase, settings: Settings = DEFAULT_SETTINGS):
     r"""Roll out the recovery of one ``case`` (see the module docstring).
 
@@ -1012,7 +1013,7 @@ def simulate_batch(
     return jax.tree_util.tree_map(lambda x: x[:n], out)
 
 
-@partial(jax.jit, static_argnames=("mesh",))
+@partial(jit_rollout, static_argnames=("mesh",))
 def _sharded(robot, cases, settings, mesh):
     from jax.sharding import PartitionSpec as P
 
@@ -1052,7 +1053,7 @@ def line_rollout(robot, r0, v0, sp, broken, settings: Settings = DEFAULT_SETTING
     return _line_rollout(robot, r0, v0, sp, jnp.asarray(broken, jnp.int32), settings)
 
 
-@jax.jit
+@jit_rollout
 def _line_rollout(robot, r0, v0, sp, broken, settings: Settings) -> LineTrace:
     dt = 1.0 / settings.rate
     dtype = robot.anchors.dtype
