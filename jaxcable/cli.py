@@ -19,8 +19,9 @@ Subcommands (``jaxcable COMMAND --help`` for each):
 Exit codes: 0 done; 2 a user error (one ``jaxcable: error:`` line naming the file or flag, the
 field and the fix; nothing computed, nothing written); 3 ``simulate``: the strategy did not
 reach the safe pose; 130 interrupted (Ctrl-C or SIGTERM; a store keeps its finished chunks and
-the same command resumes it). Anything else is a bug: it shows its traceback (please report it
-with ``jaxcable info``).
+the same command resumes it; once the command is over, a signal while the process exits is
+ignored and the exit code stays the command's). Anything else is a bug: it shows its
+traceback (please report it with ``jaxcable info``).
 
 At start-up the command line (not the library) configures JAX: float64; the persistent
 compilation cache in ``$JAXCABLE_CACHE_DIR`` (default ``~/.cache/jaxcable/xla``; ``--no-cache``
@@ -1064,6 +1065,23 @@ COMMANDS = {
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """The command line, called in-process (``argv`` or ``sys.argv[1:]``): returns the exit
+    code; the signal handlers are restored on the way out."""
+    return _main(argv, restore=True)
+
+
+def run() -> None:
+    r"""The ``jaxcable`` executable and ``python -m jaxcable.cli``: :func:`main`, then the
+    process's exit with its code.
+
+    Once the command is over, Ctrl-C and SIGTERM are ignored rather than restored: Python's
+    teardown (and XLA's, 0.1-0.5 s after the last line of output) resets its handlers to the
+    system's default, and a signal then killed the process without a message (exit -2), the
+    work done and written. Ignored, the exit code is the command's."""
+    sys.exit(_main(None, restore=False))
+
+
+def _main(argv: Sequence[str] | None, *, restore: bool) -> int:
     # Ctrl-C (KeyboardInterrupt) and SIGTERM end the same way at any moment: start-up,
     # compilation, computation, writing.
     handled = (signal.SIGINT,) + ((signal.SIGTERM,) if sys.platform != "win32" else ())
@@ -1094,9 +1112,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         _exit_interrupted()
     finally:
         for sig, handler in previous.items():
-            signal.signal(sig, handler)
+            signal.signal(sig, handler if restore else signal.SIG_IGN)
     return EXIT_INTERRUPTED  # not reached
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

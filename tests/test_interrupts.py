@@ -88,14 +88,21 @@ def _moment(name: str, i: int, path: Path):
     return lambda err, dt: _done(path) >= 80 + 10 * i  # late: a third of the way through
 
 
-def _sweep_runs(tmp_path, name: str, sig=signal.SIGINT, runs=RUNS):
+def _sweep_runs(tmp_path, name: str, sig=signal.SIGINT, runs=RUNS, attempts=3):
     def one(i):
-        folder = tmp_path / f"{name}{i}"
-        folder.mkdir()
-        path = folder / "m.zarr"
-        rc, err, reached = _interrupt(
-            folder, [*SWEEP, "--out", str(path)], _moment(name, i, path), sig
-        )
+        for attempt in range(attempts):
+            folder = tmp_path / f"{name}{i}-{attempt}"
+            folder.mkdir()
+            path = folder / "m.zarr"
+            rc, err, reached = _interrupt(
+                folder, [*SWEEP, "--out", str(path)], _moment(name, i, path), sig
+            )
+            # A sweep that finished before this process saw its moment (the whole sweep
+            # computes in 1.5-4 s here; a poll of the store can stall that long under the
+            # suite's load) did not test the moment: run it again.
+            missed = name in ("compute", "late") and (not reached or _done(path) == TOTAL)
+            if not missed:
+                break
         return path, rc, err, reached
 
     with ThreadPoolExecutor(max_workers=2) as pool:
@@ -186,3 +193,26 @@ def test_simulate_and_study_interrupted(tmp_path):
     )
     _check(rc, err, resumable=True)
     assert reached
+
+
+def test_a_signal_once_the_command_is_over_keeps_its_exit_code():
+    # After the last line of output Python and XLA tear down for 0.1-0.5 s; Python resets its
+    # signal handlers to the system's default then, and a Ctrl-C there killed the process
+    # without a message (exit -2: a flaky failure of the "late" sweep above, whose sweep had
+    # finished). The command line ignores signals once its command is over.
+    for delay in (0.01, 0.05, 0.15):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "jaxcable.cli", "info"],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for line in proc.stdout:
+            if line.startswith("example files"):  # info's last line
+                break
+        time.sleep(delay)
+        alive = proc.poll() is None
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, (delay, alive, proc.returncode, err)
