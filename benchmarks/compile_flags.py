@@ -43,6 +43,7 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from rollout_rate import failure_cases, failure_states  # noqa: E402  (benchmarks/)
 
 import jaxcable as jc  # noqa: E402
 from jaxcable.design.objectives import DEFAULT_WEIGHTS  # noqa: E402
@@ -56,23 +57,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def _programs(n_states: int) -> dict:
     cf = jc.load_case(os.path.join(ROOT, "sweeps", "paper_case.toml"))
     rng = np.random.default_rng(0)
-    r = np.stack(
-        [
-            rng.uniform(0.3, 2.1, n_states),
-            rng.uniform(0.3, 1.3, n_states),
-            rng.uniform(0.2, 0.6, n_states),
-        ],
-        1,
-    )
-    d = rng.normal(size=(n_states, 3))
-    v = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0, 1, (n_states, 1))
-    cases = jc.FailureCase(
-        r_fail=jnp.asarray(r),
-        v_fail=jnp.asarray(v),
-        t_fail=jnp.full(n_states, 0.5),
-        sp=jnp.tile(jnp.asarray(cf.case.sp), (n_states, 1)),
-        broken=jnp.full(n_states, 2, jnp.int32),
-    )
+    cases = failure_cases(jc, cf, *failure_states(rng, n_states))
     small = jax.tree_util.tree_map(lambda x: x[:16], cases)
     core = _terms_jacobian("clean", 0.05, DEFAULT_WEIGHTS)
     n = 1_000_000
@@ -92,7 +77,6 @@ def _programs(n_states: int) -> dict:
 
 
 def _time(fn, args, options):
-    jax.clear_caches()
     t = time.perf_counter()
     compiled = jax.jit(fn, compiler_options=options or None).lower(*args).compile()
     compile_s = time.perf_counter() - t

@@ -47,22 +47,40 @@ def _baseline_package(commit: str, folder: Path) -> str:
     return "jaxcable_base"
 
 
-def _program(pkg, r, v):
-    """The compiled batch rollout of package ``pkg`` for the states ``(r, v)``, and its
-    first-call time [s]."""
-    import jax
+def failure_states(rng, n: int):
+    """``n`` seeded failure states ``(r, v)``: positions in the frame, 0-1 m/s in any
+    direction (drawn from ``rng``, a NumPy generator)."""
+    import numpy as np
+
+    r = np.stack([rng.uniform(0.3, 2.1, n), rng.uniform(0.3, 1.3, n), rng.uniform(0.2, 0.6, n)], 1)
+    d = rng.normal(size=(n, 3))
+    v = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0, 1, (n, 1))
+    return r, v
+
+
+def failure_cases(pkg, cf, r, v):
+    """The batch of failures of cable 3 at 0.5 s from the states ``(r, v)``, with the SP of
+    the case file ``cf``, as package ``pkg``'s ``FailureCase``."""
     import jax.numpy as jnp
 
-    rollout = importlib.import_module(f"{pkg.__name__}.recovery.rollout")
-    cf = pkg.load_case(str(CASE))
     n = len(r)
-    cases = pkg.FailureCase(
+    return pkg.FailureCase(
         r_fail=jnp.asarray(r),
         v_fail=jnp.asarray(v),
         t_fail=jnp.full(n, 0.5),
         sp=jnp.tile(jnp.asarray(cf.case.sp), (n, 1)),
         broken=jnp.full(n, 2, jnp.int32),
     )
+
+
+def _program(pkg, r, v):
+    """The compiled batch rollout of package ``pkg`` for the states ``(r, v)``, and its
+    first-call time [s]."""
+    import jax
+
+    rollout = importlib.import_module(f"{pkg.__name__}.recovery.rollout")
+    cf = pkg.load_case(str(CASE))
+    cases = failure_cases(pkg, cf, r, v)
     t = time.perf_counter()
     compiled = jax.jit(lambda c: rollout.rollout(cf.robot, c, cf.settings)[1]).lower(cases)
     compiled = compiled.compile()
@@ -85,11 +103,8 @@ def main() -> None:
 
     import jaxcable
 
-    rng = np.random.default_rng(0)
     n = args.states
-    r = np.stack([rng.uniform(0.3, 2.1, n), rng.uniform(0.3, 1.3, n), rng.uniform(0.2, 0.6, n)], 1)
-    d = rng.normal(size=(n, 3))
-    v = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0, 1, (n, 1))
+    r, v = failure_states(np.random.default_rng(0), n)
     with tempfile.TemporaryDirectory() as tmp:
         sys.path.insert(0, tmp)
         base = importlib.import_module(_baseline_package(args.baseline, Path(tmp)))

@@ -6,10 +6,11 @@ tuning and sensitivity derivatives) are large unrolled elementwise graphs: the 4
 of a small study, a tuning start or the test suite. XLA:CPU compiles them about a third
 faster with its classic loop emitters than with its newer MLIR fusion emitters
 (``xla_cpu_use_fusion_emitters=False``), at the same or a better run speed. The limit kernels
-(sweeps, maps, ``accel_limits``) keep XLA's defaults: there the option made the 3-live kernel
-~25 % slower to run and saved a fraction of a second of compilation.
+(sweeps, maps, ``accel_limits``) keep XLA's defaults: there the option saved a fraction of a
+second of compilation, and its effect on their run time was within the machine's noise (0.93x
+in one comparison, 1.27x slower in another).
 
-Measured with ``benchmarks/compile_flags.py`` (both variants compiled in one process,
+Measured with ``benchmarks/compile_flags.py`` (a fresh process per variant and round,
 alternating; 2-core x86_64, jax 0.10.2, float64, 2026-12-22): see BENCHMARKS.md. Results agree
 to rounding, not bitwise (relative 2e-15 on the paper case's trajectory, 1e-11 on a batch).
 
@@ -17,15 +18,14 @@ The options go to ``jax.jit(..., compiler_options=...)`` of the package's own ji
 programs when they are called at the top level. JAX refuses the options on a nested jit, so
 called with traced arguments (inside a caller's ``jax.jit``, ``jax.grad`` or ``jax.vmap``)
 the same function is a plain ``jax.jit``, inlined into the caller's program and compiled with
-the caller's options. XLA refuses an option it does not know, so they are only set for the jaxlib
-versions they were measured on (:data:`MEASURED`); elsewhere the programs compile with XLA's
+the caller's options. XLA refuses an option it does not know, so they are only set for the
+jaxlib versions they were measured on (:data:`MEASURED`); elsewhere the programs compile with XLA's
 defaults.
 """
 
 from __future__ import annotations
 
 import functools
-from functools import partial
 from importlib import metadata
 
 import jax
@@ -93,5 +93,5 @@ def jit_rollout(fun=None, /, **kwargs):
     ``@jit_rollout`` or ``partial(jit_rollout, static_argnames=...)``); see
     :class:`_RolloutJit`."""
     if fun is None:
-        return partial(jit_rollout, **kwargs)
+        return functools.partial(jit_rollout, **kwargs)
     return _RolloutJit(fun, kwargs)

@@ -170,16 +170,16 @@ def elasticities(
     f = metric_fn(robot, cases, settings, names, weights)
     fj = jit_rollout(lambda s, e: jax.jvp(f, (s,), (e,)))
     p = len(names)
-    ones, eye = np.ones(p), np.eye(p)
+    ones, eye, still = np.ones(p), np.eye(p), np.zeros(p)  # still: the tangent 0
     say = progress or (lambda msg: None)
     say(f"forward-mode derivatives over {p} parameters")
-    values = np.asarray(fj(ones, np.zeros(p))[0])
+    values = np.asarray(fj(ones, still)[0])
     jac = np.empty((len(METRICS), p))
     fd = np.empty_like(jac)
     for j, name in enumerate(names):
         say(f"parameter {j + 1}/{p}: {name} (derivative, finite difference)")
         jac[:, j] = np.asarray(fj(ones, eye[j])[1])
-        plus, minus = (np.asarray(fj(ones + sign * h * eye[j], np.zeros(p))[0]) for sign in (1, -1))
+        plus, minus = (np.asarray(fj(ones + sign * h * eye[j], still)[0]) for sign in (1, -1))
         fd[:, j] = (plus - minus) / (2 * h)
     with np.errstate(divide="ignore", invalid="ignore"):
         el, el_fd = jac / values[:, None], fd / values[:, None]
