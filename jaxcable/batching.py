@@ -123,9 +123,8 @@ def masked_map(
         raise ValueError(f"block: expected a size in [1, {batch}], got {block}")
     n_blocks = -(-batch // size)
     count = jnp.sum(mask.astype(jnp.int32))
-    rank = jnp.cumsum(mask.astype(jnp.int32)) - 1  # position of each masked sample among them
 
-    def run_block(g, out):
+    def run_block(g, out, rank):
         # The masked samples of rank [g size, (g + 1) size), in order, in ``size`` slots (a
         # prefix sum, not a sort); unused slots hold ``batch``, which the gather clamps and
         # the scatter drops, so every slot that writes back is a distinct masked sample.
@@ -143,12 +142,17 @@ def masked_map(
         return jax.tree_util.tree_map(lambda o, r: o.at[..., idx].set(r, mode="drop"), out, res)
 
     def run(out):
+        # The position of each masked sample among them: computed only where some sample is
+        # masked (a prefix sum is a few kernels, and most steps of a rollout have no event).
+        rank = jnp.cumsum(mask.astype(jnp.int32)) - 1
         if n_blocks == 1:
-            return run_block(0, out)
+            return run_block(0, out, rank)
 
-        def body(out, g):
-            return jax.lax.cond(g * size < count, lambda o: run_block(g, o), lambda o: o, out), None
+        def block(out, g):
+            return jax.lax.cond(
+                g * size < count, lambda o: run_block(g, o, rank), lambda o: o, out
+            ), None
 
-        return jax.lax.scan(body, out, jnp.arange(n_blocks))[0]
+        return jax.lax.scan(block, out, jnp.arange(n_blocks))[0]
 
     return jax.lax.cond(count > 0, run, lambda o: o, default)

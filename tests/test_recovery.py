@@ -510,6 +510,29 @@ def test_plant_warm_start_equals_the_enumeration(paper):
     assert agree >= 10 and changed >= 10
 
 
+def test_nominal_steps_of_a_batch_skip_the_strategy_with_the_same_summaries(paper):
+    """Before the first failure of a batch, a rollout without time series runs only the
+    sensing and the prescribed motion (``_nominal_step``); with time series, every stage runs
+    at every step. The summaries are bitwise equal: on the steps before 0.15 s the whole
+    batch takes the short step, then each sample its own phase (two still nominal for a
+    while, in the full step)."""
+    from jaxcable.recovery.rollout import rollout
+
+    cases = jc.FailureCase(
+        r_fail=jnp.array([[1.85, 0.55, 0.4], [1.2, 0.8, 0.35], [0.9, 0.5, 0.45]]),
+        v_fail=jnp.array([[-0.5, 0.4, 0.0], [0.3, -0.2, 0.1], [0.0, 0.6, -0.2]]),
+        t_fail=jnp.array([0.5, 0.15, 0.3]),
+        sp=jnp.broadcast_to(SP, (3, 3)),
+        broken=jnp.array([2, 2, 0]),
+    )
+    traj, full = rollout(paper, cases, record=True)
+    _, short = rollout(paper, cases)
+    assert traj.phase.shape == (3, 2000) and (np.asarray(traj.phase[:, 149]) == 0).all()
+    for name, value in full._asdict().items():
+        np.testing.assert_array_equal(np.asarray(getattr(short, name)), value, err_msg=name)
+    assert np.asarray(full.reached_sp).any()  # a real recovery, not three failed ones
+
+
 @pytest.fixture(scope="module")
 def recovery():
     from jaxcable.report.figures import recovery_results

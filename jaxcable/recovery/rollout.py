@@ -678,13 +678,18 @@ def plant_substeps(ctx: StepContext, cases, l0, carry: Carry, cmd: Command) -> P
     )
     before = ~(t >= cases.t_fail)
 
-    def prescribe(st):
+    def prescribe(st_taut):
+        st, taut = st_taut
         nominal = _vm(lambda c, l_: nominal_state(robot, c, l_, t + ctx.dt))(cases, l0)
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(before, a, b), nominal, st)
+        keep = jax.tree_util.tree_map(lambda a, b: jnp.where(before, a, b), nominal, st)
+        # The prescribed motion's taut set is the start's: every cable (the warm start of the
+        # first substep after the failure does not depend on the simulated nominal step, so
+        # that :func:`_nominal_step` gives the same carry without simulating it).
+        return keep, jnp.where(before, jnp.ones_like(taut), taut)
 
     # A branch of the whole batch, not a select per sample: once every sample has failed (most
     # of a run) the nominal motion costs nothing.
-    st = jax.lax.cond(jnp.any(before), prescribe, lambda s: s, st)
+    st, taut = jax.lax.cond(jnp.any(before), prescribe, lambda s: s, (st, taut))
     return PlantOut(st, taut, taus, tauts, retight, lcp_res)
 
 
@@ -912,6 +917,36 @@ def _step(robot, settings, block, cases, l0, carry: Carry, k, record: bool):
     return new, out
 
 
+def _all_nominal(cases, t) -> jax.Array:
+    r"""Whether no sample of the batch (batch axis last) has failed by ``t``: neither its
+    failure nor a second one (NaN times count as failed)."""
+    before = jnp.all(t < cases.t_fail)
+    if cases.broken2 is not None:
+        before = before & jnp.all((cases.broken2 < 0) | (t < cases.t_fail2))
+    return before
+
+
+def _nominal_step(robot, settings, block, cases, l0, carry: Carry, k) -> Carry:
+    r""":func:`_step` of a batch none of whose samples has failed by the step's time
+    (:func:`_all_nominal`), bitwise the same carry: the sensing (the estimate is carried) and
+    the prescribed motion at the end of the step (:func:`nominal_state`), the start's taut
+    set (:func:`plant_substeps`); the phase, the line and the metric accumulators stay as
+    they are (nothing is detected, planned or judged before the failure), and no
+    re-tightening is counted. Neither the planner, the plant nor the metrics run."""
+    dt = 1.0 / settings.rate
+    ctx = StepContext(robot, settings, k * dt, dt, block)
+    with jax.named_scope("sense"):
+        sensed = _vm(lambda c, l_, cr: sense(ctx, c, l_, cr))(cases, l0, carry)
+    with jax.named_scope("plant_substeps"):
+        plant = _vm(lambda c, l_: nominal_state(robot, c, l_, ctx.t + dt))(cases, l0)
+    return carry._replace(
+        plant=plant,
+        taut=jnp.ones_like(carry.taut),
+        r_est=sensed.r_est,
+        since_retight=jnp.minimum(carry.since_retight + 1, 1 << 20),
+    )
+
+
 @partial(jit_rollout, static_argnames=("record", "block"))
 def rollout(
     robot: CableRobot,
@@ -946,7 +981,16 @@ def rollout(
     carry0, l0 = jax.vmap(lambda c: _init(robot, c, settings), in_axes=BATCH, out_axes=BATCH)(cases)
 
     def body(carry, k):
-        return _step(robot, settings, block, cases, l0, carry, k, record)
+        if record:  # the time series of the nominal steps too: every stage at every step
+            return _step(robot, settings, block, cases, l0, carry, k, record)
+        # Before the first failure of every sample, nothing but the sensing changes the carry
+        # (the motion is prescribed, nothing is judged): a branch of the whole batch.
+        return jax.lax.cond(
+            _all_nominal(cases, k * (1.0 / settings.rate)),
+            lambda c: (_nominal_step(robot, settings, block, cases, l0, c, k), None),
+            lambda c: _step(robot, settings, block, cases, l0, c, k, record),
+            carry,
+        )
 
     last, traj = jax.lax.scan(body, carry0, jnp.arange(settings.steps))
     summary = jax.vmap(lambda c, cr: finalize(c, settings, cr), in_axes=BATCH, out_axes=0)(
