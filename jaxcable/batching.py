@@ -22,6 +22,7 @@ unmasked samples get ``default``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -153,6 +154,23 @@ def masked_map(
                 g * size < count, lambda o: run_block(g, o, rank), lambda o: o, out
             ), None
 
-        return jax.lax.scan(block, out, jnp.arange(n_blocks))[0]
+        # The blocks in groups of ~sqrt(n_blocks), each group behind its own cond: a step with
+        # a few events visits ~2 sqrt(n_blocks) blocks, not all of them (a scan's empty
+        # iteration is a few kernels too: 128 of them at every planning pass of a batch of
+        # 1024 were a fifth of a rollout). A while loop would stop at the last, but it has
+        # no reverse-mode derivative.
+        groups = math.isqrt(n_blocks - 1) + 1
+        per = -(-n_blocks // groups)
+
+        def group(out, h):
+            first = h * per
+            return jax.lax.cond(
+                first * size < count,
+                lambda o: jax.lax.scan(block, o, first + jnp.arange(per))[0],
+                lambda o: o,
+                out,
+            ), None
+
+        return jax.lax.scan(group, out, jnp.arange(groups))[0]
 
     return jax.lax.cond(count > 0, run, lambda o: o, default)

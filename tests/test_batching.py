@@ -1,6 +1,7 @@
 """masked_map: the event-driven evaluation of the batch rollout equals vmap-then-select, for
 any mask (none, some, all; either batch axis; blocks that do not divide the batch), under jit,
-and jax.grad (reverse) and jax.jvp (forward) go through it. tiled_vmap equals vmap for batches
+and jax.grad (reverse) and jax.jvp (forward) go through it (blocks in groups: 13 blocks of 1
+in 4 groups, one not full). tiled_vmap equals vmap for batches
 that tiles divide and that they do not (the last tile overlapping), under jit, grad, jvp and
 vmap."""
 
