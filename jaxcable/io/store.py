@@ -545,15 +545,40 @@ def write_chunk(path: str | Path, layout: ResultLayout, k: int, region, values: 
     group = zarr.open_group(str(path), mode="r+")
     own = set(chunk_coords(layout, k)) & _coords_per_chunk(group)
     at = dict(zip(layout.dims, region, strict=True))
+    writes = []
     for name, value in values.items():
         if name in layout.variables:
-            _writing(group[name])[region] = value
+            writes.append((name, region, value))
         elif name in own:
-            index = tuple(at.get(d, slice(None)) for d in layout.coords[name][0])
-            _writing(group[name])[index] = value
+            writes.append(
+                (name, tuple(at.get(d, slice(None)) for d in layout.coords[name][0]), value)
+            )
         elif name not in layout.coords:
             raise StoreError(f"{path}: chunk {k} gives {name!r}, not part of this result")
+    _write_all(path, writes)
     _writing(group[PROGRESS_GROUP]["chunk_done"])[k] = True  # only after the data is on disk
+
+
+def _write_all(path: str | Path, writes) -> None:
+    r"""Every ``(array name, selection, value)`` of ``writes`` into the store at ``path`` at
+    once, through zarr's asynchronous API (each array's metadata read and its chunk written
+    concurrently; a study chunk's ~80 variables one after the other took ~0.16 s). Returns
+    when every write is on disk; the first failure is raised."""
+    import asyncio
+
+    from zarr.api import asynchronous as zarr_async
+    from zarr.core.sync import sync
+
+    async def run():
+        group = await zarr_async.open_group(store=str(path), mode="r+")
+
+        async def one(name, selection, value):
+            arr = (await group.getitem(name)).with_config({"write_empty_chunks": True})
+            await arr.setitem(selection, value)
+
+        await asyncio.gather(*(one(*w) for w in writes))
+
+    sync(run())
 
 
 def chunks_done(path: str | Path) -> np.ndarray:
