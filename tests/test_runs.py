@@ -355,7 +355,7 @@ def test_coordinates_are_written_by_their_chunks_and_resume(tmp_path):
 
     import zarr
 
-    from jaxcable.io.store import chunk_coords, prepare_store, write_chunk
+    from jaxcable.io.store import chunk_coords, chunks_done, prepare_store, write_chunk
     from jaxcable.runs.results import StudyChunks
     from jaxcable.studies.engine import compute, study_layout
     from jaxcable.studies.states import STATE_COORDS, SampledStates
@@ -370,11 +370,17 @@ def test_coordinates_are_written_by_their_chunks_and_resume(tmp_path):
     group = zarr.open_group(str(path), mode="r")
     assert list(group["_jaxcable"].attrs["coords_per_chunk"]) == list(STATE_COORDS)
     assert not (path / "r_fail" / "c").exists()  # nothing made at prepare
-    for k, region, values in StudyChunks(spec).iter_chunks(opened.layout, [1, 4]):
+    for k, region, values in StudyChunks(spec).iter_chunks(opened.layout, [0, 1, 4]):
+        if k == 0:  # one variable's write fails: raised, and the chunk is not recorded done
+            bad = dict(values, clean=np.asarray(values["clean"])[..., :1])
+            with pytest.raises(ValueError):
+                write_chunk(path, opened.layout, k, region, bad)
+            continue
         write_chunk(path, opened.layout, k, region, values)
+    assert chunks_done(path).tolist() == [False, True, False, False, True, False]
     r = np.asarray(zarr.open_group(str(path), mode="r")["r_fail"][...])
     np.testing.assert_array_equal(r[16:32], spec.states.rows(16, 32).r_fail)  # bitwise
-    assert np.isnan(r[:16]).all() and np.isnan(r[32:]).all()
+    assert np.isnan(r[32:]).all()  # (chunk 0's other variables may be on disk, not done)
     # A done chunk whose coordinates are missing is computed again; then the store holds the
     # in-memory result (values and coordinates; the store encodes list attributes as JSON).
     (path / "t_fail" / "c" / "1").unlink()

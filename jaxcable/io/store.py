@@ -563,7 +563,7 @@ def _write_all(path: str | Path, writes) -> None:
     r"""Every ``(array name, selection, value)`` of ``writes`` into the store at ``path`` at
     once, through zarr's asynchronous API (each array's metadata read and its chunk written
     concurrently; a study chunk's ~80 variables one after the other took ~0.16 s). Returns
-    when every write is on disk; the first failure is raised."""
+    when every write has ended; then the first failure, if any, is raised."""
     import asyncio
 
     from zarr.api import asynchronous as zarr_async
@@ -576,7 +576,11 @@ def _write_all(path: str | Path, writes) -> None:
             arr = (await group.getitem(name)).with_config({"write_empty_chunks": True})
             await arr.setitem(selection, value)
 
-        await asyncio.gather(*(one(*w) for w in writes))
+        # Every write is waited for before a failure is raised (none is left running).
+        done = await asyncio.gather(*(one(*w) for w in writes), return_exceptions=True)
+        failed = [d for d in done if isinstance(d, BaseException)]
+        if failed:
+            raise failed[0]
 
     sync(run())
 
