@@ -372,7 +372,7 @@ def test_coordinates_are_written_by_their_chunks_and_resume(tmp_path):
     assert not (path / "r_fail" / "c").exists()  # nothing made at prepare
     for k, region, values in StudyChunks(spec).iter_chunks(opened.layout, [0, 1, 4]):
         if k == 0:  # one variable's write fails: raised, and the chunk is not recorded done
-            bad = dict(values, clean=np.asarray(values["clean"])[..., :1])
+            bad = dict(values, clean=np.asarray(values["clean"])[..., :3])  # (no broadcast)
             with pytest.raises(ValueError):
                 write_chunk(path, opened.layout, k, region, bad)
             continue
