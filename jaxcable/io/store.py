@@ -573,8 +573,7 @@ def _write_all(path: str | Path, writes) -> None:
         group = await zarr_async.open_group(store=str(path), mode="r+")
 
         async def one(name, selection, value):
-            arr = (await group.getitem(name)).with_config({"write_empty_chunks": True})
-            await arr.setitem(selection, value)
+            await _writing(await group.getitem(name)).setitem(selection, value)
 
         # Every write is waited for before a failure is raised (none is left running).
         done = await asyncio.gather(*(one(*w) for w in writes), return_exceptions=True)

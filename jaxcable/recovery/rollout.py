@@ -680,7 +680,7 @@ def plant_substeps(ctx: StepContext, cases, l0, carry: Carry, cmd: Command) -> P
 
     def prescribe(st_taut):
         st, taut = st_taut
-        nominal = _vm(lambda c, l_: nominal_state(robot, c, l_, t + ctx.dt))(cases, l0)
+        nominal = _prescribed(ctx, cases, l0)
         keep = jax.tree_util.tree_map(lambda a, b: jnp.where(before, a, b), nominal, st)
         # The prescribed motion's taut set is the start's: every cable (the warm start of the
         # first substep after the failure does not depend on the simulated nominal step, so
@@ -691,6 +691,16 @@ def plant_substeps(ctx: StepContext, cases, l0, carry: Carry, cmd: Command) -> P
     # of a run) the nominal motion costs nothing.
     st, taut = jax.lax.cond(jnp.any(before), prescribe, lambda s: s, (st, taut))
     return PlantOut(st, taut, taus, tauts, retight, lcp_res)
+
+
+def _prescribed(ctx: StepContext, cases, l0) -> PlantState:
+    """The batch's prescribed nominal state at the end of the step (:func:`nominal_state`)."""
+    return _vm(lambda c, l_: nominal_state(ctx.robot, c, l_, ctx.t + ctx.dt))(cases, l0)
+
+
+def _steps_since(since, retight) -> jax.Array:
+    """Control steps since the last re-tightening after this step (saturating)."""
+    return jnp.where(retight, 0, jnp.minimum(since + 1, 1 << 20))
 
 
 def phase_bucket(phase) -> jax.Array:
@@ -800,7 +810,7 @@ def update_metrics(ctx: StepContext, case, carry: Carry, tr: Transition, lo, cn,
     re-tightening)``: :func:`observe`, then :func:`jaxcable.recovery.metrics.accumulate` by
     the table, the step attributed to the phase whose command it applied
     (:func:`phase_bucket`), judged only after the failure."""
-    since = jnp.where(pl.retight, 0, jnp.minimum(carry.since_retight + 1, 1 << 20))
+    since = _steps_since(carry.since_retight, pl.retight)
     in_window = since * ctx.dt < RETIGHT_WINDOW_S
     obs = observe(ctx, case, tr, lo, cn, cmd, pl, in_window)
     acc = carry.acc
@@ -861,10 +871,15 @@ def finalize(case, settings: Settings, last: Carry) -> Summary:
     return summary_from(acc, final)
 
 
-def _step(robot, settings, block, cases, l0, carry: Carry, k, record: bool):
-    r"""One control step of the whole batch (batch axis last everywhere): the stages in order."""
+def _context(robot, settings, block, k) -> StepContext:
+    """The context of control step ``k`` (its time ``k dt``)."""
     dt = 1.0 / settings.rate
-    ctx = StepContext(robot, settings, k * dt, dt, block)
+    return StepContext(robot, settings, k * dt, dt, block)
+
+
+def _step(ctx: StepContext, cases, l0, carry: Carry, record: bool):
+    r"""One control step of the whole batch (batch axis last everywhere): the stages in order."""
+    robot, dt = ctx.robot, ctx.dt
     # Each stage under its own name scope: profiles and HLO dumps name the stage of every op.
     with jax.named_scope("sense"):
         sensed = _vm(lambda c, l_, cr: sense(ctx, c, l_, cr))(cases, l0, carry)
@@ -926,24 +941,22 @@ def _all_nominal(cases, t) -> jax.Array:
     return before
 
 
-def _nominal_step(robot, settings, block, cases, l0, carry: Carry, k) -> Carry:
+def _nominal_step(ctx: StepContext, cases, l0, carry: Carry) -> Carry:
     r""":func:`_step` of a batch none of whose samples has failed by the step's time
     (:func:`_all_nominal`), bitwise the same carry: the sensing (the estimate is carried) and
     the prescribed motion at the end of the step (:func:`nominal_state`), the start's taut
     set (:func:`plant_substeps`); the phase, the line and the metric accumulators stay as
     they are (nothing is detected, planned or judged before the failure), and no
     re-tightening is counted. Neither the planner, the plant nor the metrics run."""
-    dt = 1.0 / settings.rate
-    ctx = StepContext(robot, settings, k * dt, dt, block)
     with jax.named_scope("sense"):
         sensed = _vm(lambda c, l_, cr: sense(ctx, c, l_, cr))(cases, l0, carry)
     with jax.named_scope("plant_substeps"):
-        plant = _vm(lambda c, l_: nominal_state(robot, c, l_, ctx.t + dt))(cases, l0)
+        plant = _prescribed(ctx, cases, l0)
     return carry._replace(
         plant=plant,
         taut=jnp.ones_like(carry.taut),
         r_est=sensed.r_est,
-        since_retight=jnp.minimum(carry.since_retight + 1, 1 << 20),
+        since_retight=_steps_since(carry.since_retight, False),
     )
 
 
@@ -981,14 +994,15 @@ def rollout(
     carry0, l0 = jax.vmap(lambda c: _init(robot, c, settings), in_axes=BATCH, out_axes=BATCH)(cases)
 
     def body(carry, k):
+        ctx = _context(robot, settings, block, k)
         if record:  # the time series of the nominal steps too: every stage at every step
-            return _step(robot, settings, block, cases, l0, carry, k, record)
+            return _step(ctx, cases, l0, carry, record)
         # Before the first failure of every sample, nothing but the sensing changes the carry
         # (the motion is prescribed, nothing is judged): a branch of the whole batch.
         return jax.lax.cond(
-            _all_nominal(cases, k * (1.0 / settings.rate)),
-            lambda c: (_nominal_step(robot, settings, block, cases, l0, c, k), None),
-            lambda c: _step(robot, settings, block, cases, l0, c, k, record),
+            _all_nominal(cases, ctx.t),
+            lambda c: (_nominal_step(ctx, cases, l0, c), None),
+            lambda c: _step(ctx, cases, l0, c, record),
             carry,
         )
 
