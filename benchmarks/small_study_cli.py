@@ -5,7 +5,8 @@ commit (default 8043bf6, 0.2) in one run:
     .venv/bin/python benchmarks/small_study_cli.py --rounds 5 --baseline none
 
 Each run is a fresh process, as a user's: ``jaxcable study <tree's failure_study_small.toml>
---out DIR --no-progress`` (48 states x 3 planning variants = 144 rollouts, the CLI's devices:
+--out DIR --no-progress`` through the tree's console entry (``jaxcable.cli:run``, or ``main``
+in trees without it) (48 states x 3 planning variants = 144 rollouts, the CLI's devices:
 one per core), wall time from the process's start to its exit. Each tree has its own
 compilation cache folder (``JAXCABLE_CACHE_DIR``), empty before its cold run; the warm runs
 alternate between the trees round after round, so a change in the machine's load moves both
@@ -39,7 +40,12 @@ def _run(tree: dict, out: Path) -> float:
     env.pop("XLA_FLAGS", None)
     if tree["path"]:
         env["PYTHONPATH"] = os.pathsep.join([tree["path"], env.get("PYTHONPATH", "")])
-    code = f"import sys; from {tree['package']}.cli import main; sys.exit(main(sys.argv[1:]))"
+    # The tree's console entry, as the `jaxcable` executable calls it: `run` where the tree has
+    # one (it ends the process itself), else `main` (0.2's entry).
+    code = (
+        f"import sys; import {tree['package']}.cli as c; f = getattr(c, 'run', None); "
+        "sys.exit(c.main(sys.argv[1:])) if f is None else f()"
+    )
     cmd = [sys.executable, "-c", code, "study", tree["study"], "--out", str(out), "--no-progress"]
     t = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)

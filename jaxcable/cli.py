@@ -673,6 +673,29 @@ def _survivability(out) -> None:
     print(f"{out}: by {what} (95 % Wilson intervals)\n{table}", end="")
 
 
+def _load_ahead(args: argparse.Namespace) -> None:
+    """Start loading the rollout program the last run of this command used (in a background
+    thread, while the study is read and its states checked; :meth:`ProgramStore.expect`)."""
+    import hashlib
+
+    from jaxcable.runs.programs import store_for_cache
+
+    store = store_for_cache()
+    try:
+        text = hashlib.sha256(Path(args.config).read_bytes()).hexdigest()
+    except OSError:
+        return  # the file's error comes from load_study
+    if store is not None:
+        store.expect(
+            "study",
+            str(Path(args.config).resolve()),
+            text,
+            list(args.overrides),
+            args.chunk_states,
+            args.dtype,
+        )
+
+
 def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     import jax
 
@@ -688,6 +711,8 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.dtype is not None:
         check_dtype(args.dtype)  # refused before the file is read
     dask, shard = _where(args, parser)
+    if dask is None:
+        _load_ahead(args)
     with _reading(args.config):
         loaded = load_study(args.config, args.overrides)
     spec = loaded.spec
@@ -1077,8 +1102,23 @@ def run() -> None:
     Once the command is over, Ctrl-C and SIGTERM are ignored rather than restored: Python's
     teardown (and XLA's, 0.1-0.5 s after the last line of output) resets its handlers to the
     system's default, and a signal then killed the process without a message (exit -2), the
-    work done and written. Ignored, the exit code is the command's."""
-    sys.exit(_main(None, restore=False))
+    work done and written. Ignored, the exit code is the command's.
+
+    The process then ends at once (``os._exit``), without Python's and XLA's teardown: every
+    result is written by then (each chunk's writes are awaited before it is recorded done, the
+    kept programs and compiled executables are written when made) and the output is flushed
+    here; the teardown freed the compiled programs one by one, ~0.7 s of a warm small study's
+    ~9 s. A program still loading ahead (:meth:`ProgramStore.expect`) is abandoned."""
+    code = _main(None, restore=False)
+    import logging
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing left to show
+            pass
+    os._exit(0 if code is None else int(code))
 
 
 def _main(argv: Sequence[str] | None, *, restore: bool) -> int:

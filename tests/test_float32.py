@@ -8,6 +8,7 @@ session's compilation cache.
 """
 
 import dataclasses
+import json
 import os
 import subprocess
 import sys
@@ -20,7 +21,7 @@ from jaxcable.errors import ConfigError, InputError, StoreError
 from jaxcable.io.store import open_study
 from jaxcable.io.study_file import load_study
 from jaxcable.recovery.metrics import SUMMARY_FIELDS
-from jaxcable.runs import run_study
+from jaxcable.runs import programs, run_study
 
 ROOT = Path(__file__).resolve().parent.parent
 STUDY = str(ROOT / "sweeps" / "failure_study_small.toml")
@@ -92,9 +93,9 @@ def test_cli_dtype_flag_and_refusals(stores, tmp_path):
         cli += ["--set", s]
     path = tmp_path / "cli32.zarr"
 
-    def run(dtype):
+    def run(dtype, out=path):
         return subprocess.run(
-            [*cli, "--dtype", dtype, "--out", str(path)],
+            [*cli, "--dtype", dtype, "--out", str(out)],
             capture_output=True,
             text=True,
             timeout=300,
@@ -107,6 +108,17 @@ def test_cli_dtype_flag_and_refusals(stores, tmp_path):
     ds = open_study(path).load()
     assert ds.attrs["dtype"] == "float32"
     for name in SUMMARY_FIELDS:  # the flag gives the library's float32 store
+        np.testing.assert_array_equal(ds[name].values, out["float32"][1][name].values, name)
+    # The run recorded its program (a float32 trace: 64-bit types off) under its name; the
+    # next run of the same command loads it ahead, in a thread, and gives the same store.
+    hints = Path(os.environ["JAXCABLE_CACHE_DIR"]) / programs.FOLDER / "hints"
+    records = [json.loads(h.read_text()) for h in hints.glob("*.json")]
+    assert any(r["x64"] is False and r["devices"] == [0] for r in records), records
+    again = tmp_path / "again.zarr"
+    res = run("float32", again)
+    assert res.returncode == 0, res.stderr
+    ds = open_study(again).load()
+    for name in SUMMARY_FIELDS:
         np.testing.assert_array_equal(ds[name].values, out["float32"][1][name].values, name)
 
     # Resuming with another dtype: one line, before any work, the store untouched.

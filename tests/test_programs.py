@@ -1,9 +1,11 @@
 """Traced rollout programs kept on disk (jaxcable.runs.programs): a batch through the store
 equals simulate_batch bitwise, whether its program was exported by this process or loaded
-from the folder; the key changes with everything a trace depends on; a damaged file is
-exported again."""
+from the folder, or loaded ahead from a run's hint; the key changes with everything a trace
+depends on; a damaged file is exported again, a damaged or stale hint is ignored."""
 
 import dataclasses
+import json
+import shutil
 from pathlib import Path
 
 import jax
@@ -56,6 +58,49 @@ def test_stored_programs_give_simulate_batch_bitwise(batch, tmp_path):
     _equal(third.simulate_batch(*batch), ref)
     assert (third.exported, third.loaded) == (1, 0)
     assert files[0].stat().st_size > 100
+
+
+def test_a_named_run_loads_its_first_program_ahead(batch, tmp_path):
+    ref = jc.simulate_batch(*batch)
+    first = ProgramStore(tmp_path)
+    assert first.expect("study", "a file's digest") is False  # no hint yet
+    _equal(first.simulate_batch(*batch), ref)
+    (hint,) = (tmp_path / "hints").glob("*.json")
+    (program,) = tmp_path.glob("*.bin")
+    record = json.loads(hint.read_text())
+    assert record["key"] == program.stem and record["devices"] == [_device_id(batch)]
+    # The next run of that name loads the program in the background, then uses it.
+    second = ProgramStore(tmp_path)
+    assert second.expect("study", "a file's digest") is True
+    _equal(second.simulate_batch(*batch), ref)
+    assert (second.exported, second.loaded, second.ahead) == (0, 1, 1)
+    _equal(second.simulate_batch(*batch), ref)  # kept: not loaded again
+    assert (second.loaded, second.ahead) == (1, 1)
+    # Another name has no hint.
+    assert ProgramStore(tmp_path).expect("study", "another file") is False
+    # A stale hint (a program of another key) is loaded ahead but not used.
+    shutil.copy(program, tmp_path / "0000.bin")
+    hint.write_text(json.dumps({**record, "key": "0000"}))
+    third = ProgramStore(tmp_path)
+    assert third.expect("study", "a file's digest") is True
+    _equal(third.simulate_batch(*batch), ref)
+    assert (third.exported, third.loaded, third.ahead) == (0, 1, 0)
+    assert json.loads(hint.read_text()) == record  # the run's own program, recorded again
+    # A damaged hint, or one naming a missing program or device, loads nothing ahead.
+    for text in (
+        "{",
+        json.dumps({**record, "key": "missing"}),
+        json.dumps({**record, "devices": [99]}),
+    ):
+        hint.write_text(text)
+        fourth = ProgramStore(tmp_path)
+        assert fourth.expect("study", "a file's digest") is False
+        _equal(fourth.simulate_batch(*batch), ref)
+        assert (fourth.loaded, fourth.ahead) == (1, 0)
+
+
+def _device_id(batch):
+    return next(iter(batch[1].r_fail.devices())).id
 
 
 def test_the_key_changes_with_what_the_trace_depends_on(batch):

@@ -1056,7 +1056,7 @@ def simulate_batch(
     its own slice of the batch, with no communication). Returns a
     :class:`~jaxcable.recovery.types.Summary` with leading axis ``B``."""
     fun, args, n = batch_program(robot, cases, settings, devices=devices)
-    return jax.tree_util.tree_map(lambda x: x[:n], fun(*args))
+    return jax.tree_util.tree_map(lambda x: x if x.shape[0] == n else x[:n], fun(*args))
 
 
 def batch_program(

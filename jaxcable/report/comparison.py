@@ -661,16 +661,23 @@ def survivability(ds) -> dict:
     :func:`survivability_markdown`). States outside the nominal workspace (not simulated) are
     left out."""
     names = [str(p) for p in ds["planning"].values]
-    sim = np.asarray(ds.simulated.isel(planning=0).values, bool)
+
+    def by_variant(name):  # (planning, state) as NumPy, each variable read once
+        da = ds[name]
+        return np.moveaxis(np.asarray(da.values), da.get_axis_num("planning"), 0)
+
+    # (NumPy indexing, not xarray's: its first indexing imports dask where it is installed.)
+    sims = by_variant("simulated").astype(bool)
+    cleans = by_variant("clean").astype(bool)
+    reacheds = by_variant("reached_sp").astype(bool)
+    times = by_variant("recovery_time_s").astype(float)
+    sim = sims[0]
     keys = failure_keys(ds)
     order = list(dict.fromkeys(k for k, ok in zip(keys, sim, strict=True) if ok))
     order.sort(key=lambda k: (isinstance(k, str), tuple(map(int, str(k).split("-")))))
     out = {"study": str(ds.attrs.get("study_name", "study")), "variants": {}}
-    for name in names:
-        part = ds.sel(planning=name)
-        clean = np.asarray(part.clean.values, bool)
-        reached = np.asarray(part.reached_sp.values, bool)
-        t = np.asarray(part.recovery_time_s.values, float)
+    for i, name in enumerate(names):
+        clean, reached, t = cleans[i], reacheds[i], times[i]
         rows = {}
         for c in order:
             m = sim & (keys == c)

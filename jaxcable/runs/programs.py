@@ -17,6 +17,16 @@ Every process runs the batch through the exported program when a store is in use
 that exports it, so a cold and a warm run compute the same program (the tests check that it
 equals :func:`jaxcable.recovery.rollout.simulate_batch` bitwise). A file that cannot be read
 is exported again; a batch whose program cannot be exported runs as before.
+
+Loading a kept program is itself ~2-3 s for the study's rollout (XLA rebuilding its ~70,000
+instructions, not the file's size), so a process that knows what it will run loads it ahead,
+in a background thread, while it does other work (:meth:`ProgramStore.expect`): the command
+line names its run (the study file's bytes, the overrides and options) before it reads the
+study and checks its states, and a hint file (``hints/<digest>.json``) gives the program the
+last run of that name used first. A hint is only a guess: the batch's own key decides, and a
+program loaded ahead for another key is not used (a stale hint costs a background core's
+time, nothing else). Every program is compiled ahead of its first call (``jit(...).lower(...)
+.compile()``), loaded ahead or not, so both paths run the same executable.
 """
 
 from __future__ import annotations
@@ -26,6 +36,7 @@ import hashlib
 import json
 import os
 import tempfile
+from concurrent.futures import Future, ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
 
@@ -94,9 +105,36 @@ class ProgramStore:
 
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
-        self._calls: dict[str, object] = {}  # key -> the jitted call of its exported program
+        # key -> the compiled call of its exported program (False: not exportable), or the
+        # Future of one being loaded ahead (:meth:`expect`)
+        self._calls: dict[str, object] = {}
+        self._hint: Path | None = None  # where to record the next batch's key (expect)
         self.exported = 0  # programs traced and written by this process
-        self.loaded = 0  # programs read from the folder
+        self.loaded = 0  # programs read from the folder (ahead or not)
+        self.ahead = 0  # programs loaded ahead by expect() and then used
+
+    def expect(self, *name) -> bool:
+        r"""Start loading, in a background thread, the program that the last run called
+        ``name`` (JSON-able parts: a command, a file's digest, options) used first, and record
+        the program of this run's first batch under ``name`` for the next one. Returns whether
+        a program is being loaded ahead. Never raises for a missing or damaged hint."""
+        digest = hashlib.sha256(
+            json.dumps([_source_digest(), jax.__version__, *name], default=str).encode()
+        ).hexdigest()[:40]
+        self._hint = self.folder / "hints" / f"{digest}.json"
+        try:
+            hint = json.loads(self._hint.read_text())
+            key, ids, x64 = str(hint["key"]), list(hint["devices"]), bool(hint["x64"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return False
+        by_id = {d.id: d for d in jax.local_devices()}
+        path = self.folder / f"{key}.bin"
+        if key in self._calls or not ids or any(i not in by_id for i in ids) or not path.is_file():
+            return False
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxcable-program")
+        self._calls[key] = pool.submit(_load_ahead, path, [by_id[i] for i in ids], x64)
+        pool.shutdown(wait=False)  # the thread ends with its one task
+        return True
 
     def simulate_batch(self, robot, cases, settings, *, devices=None) -> Summary:
         fun, args, n = batch_program(robot, cases, settings, devices=devices)
@@ -107,13 +145,33 @@ class ProgramStore:
             leaves, tree = jax.tree_util.tree_flatten(args)
             devs = list(fun.mesh.devices.flat) if fun.mesh is not None else [_device(leaves)]
             key = program_key(leaves, tree, devs)
-            if key not in self._calls:
-                self._calls[key] = self._program(key, fun, leaves, tree)
-            call = self._calls[key]
+            call = self._calls.get(key)
+            if isinstance(call, Future):  # loaded ahead (expect)
+                call = _result(call)
+                self.loaded += call is not None
+                self.ahead += call is not None
+            if call is None:
+                call = self._program(key, fun, leaves, tree, devs)
+            self._calls[key] = call
+            self._record(key, devs)
         out = fun(*args) if call is False else Summary(*call(leaves))
-        return jax.tree_util.tree_map(lambda x: x[:n], out)
+        # (No slice where nothing was padded: an eager slice is a small compilation per shape.)
+        return jax.tree_util.tree_map(lambda x: x if x.shape[0] == n else x[:n], out)
 
-    def _program(self, key, fun, leaves, tree):
+    def _record(self, key, devices) -> None:
+        """Record ``key`` as the program of the run :meth:`expect` named (once)."""
+        hint, self._hint = self._hint, None
+        if hint is None:
+            return
+        record = {"key": key, "devices": [d.id for d in devices], "x64": _x64()}
+        try:
+            if json.loads(hint.read_text()) == record:
+                return
+        except (OSError, ValueError):
+            pass
+        _write(hint, json.dumps(record).encode())
+
+    def _program(self, key, fun, leaves, tree, devices):
         from jax import export
 
         path = self.folder / f"{key}.bin"
@@ -132,15 +190,53 @@ class ProgramStore:
                 return False
             _write(path, exp.serialize())
             self.exported += 1
-        run = jax.jit(exp.call, compiler_options=dict(ROLLOUT_OPTIONS) or None)
-        shardings = exp.in_shardings_jax(fun.mesh) if fun.mesh is not None else None
+        return _compiled(exp, devices)
 
-        def call(xs):
-            if shardings is not None:
-                xs = [jax.device_put(x, s) for x, s in zip(xs, shardings, strict=True)]
-            return run(*xs)
 
-        return call
+def _x64() -> bool:
+    return bool(jax.config.jax_enable_x64)
+
+
+def _result(future: Future):
+    """The call a background load gave, or None if it failed (then it is loaded here)."""
+    try:
+        return future.result()
+    except Exception:  # noqa: BLE001 - a program that cannot be loaded ahead is loaded now
+        return None
+
+
+def _load_ahead(path: Path, devices, x64: bool):
+    """The compiled call of the program kept at ``path`` (the body of :meth:`expect`'s
+    thread; JAX's settings are per thread, so the run's ``jax_enable_x64`` is set here)."""
+    from jax import export
+
+    with jax.enable_x64(x64):
+        return _compiled(export.deserialize(bytearray(path.read_bytes())), devices)
+
+
+def _compiled(exp, devices):
+    """``exp`` compiled ahead of its call for ``devices`` (one: the batch's device; several:
+    the mesh of :func:`~jaxcable.recovery.rollout.batch_program`), as a call of the flat
+    leaves. The compilation cache answers a program compiled before."""
+    from jax.sharding import SingleDeviceSharding
+
+    from jaxcable.parallel import batch_mesh
+
+    if len(devices) > 1:
+        shardings = exp.in_shardings_jax(batch_mesh(list(devices)))
+    else:
+        shardings = [SingleDeviceSharding(devices[0])] * len(exp.in_avals)
+    specs = [
+        jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type, sharding=s)
+        for a, s in zip(exp.in_avals, shardings, strict=True)
+    ]
+    run = jax.jit(exp.call, compiler_options=dict(ROLLOUT_OPTIONS) or None)
+    compiled = run.lower(*specs).compile()
+
+    def call(xs):
+        return compiled(*(jax.device_put(x, s) for x, s in zip(xs, shardings, strict=True)))
+
+    return call
 
 
 def _device(leaves):
