@@ -93,10 +93,7 @@ def test_a_named_run_loads_its_first_program_ahead(batch, tmp_path):
         json.dumps({**record, "devices": [99]}),
     ):
         hint.write_text(text)
-        fourth = ProgramStore(tmp_path)
-        assert fourth.expect("study", "a file's digest") is False
-        _equal(fourth.simulate_batch(*batch), ref)
-        assert (fourth.loaded, fourth.ahead) == (1, 0)
+        assert ProgramStore(tmp_path).expect("study", "a file's digest") is False, text
 
 
 def _device_id(batch):

@@ -53,6 +53,8 @@ __all__ = [
     "bang_bang_time",
     "LineState",
     "line_plan",
+    "SearchLimits",
+    "search_limits",
     "line_step",
     "line_advance",
     "line_replan",
@@ -177,13 +179,31 @@ def line_plan(r, v, sp, t, a0, *, replans=0, scenario=Scenario.FEASIBLE) -> Line
     )
 
 
-def _search(limits_fn, r, v, sp, t, candidates, samples, replans, scenario):
-    """The candidates of :func:`line_plan_checked` and the check of one law."""
+class SearchLimits(NamedTuple):
+    r"""The limits a plan's search starts from, along the line from ``r`` to the SP: ``lo0``,
+    ``hi0`` at ``r`` and the upper limit ``a_mid`` at half the distance (the paper's ``a0``)."""
+
+    lo0: jax.Array
+    hi0: jax.Array
+    a_mid: jax.Array
+
+
+def search_limits(limits_fn, r, v, sp) -> SearchLimits:
+    r"""The :class:`SearchLimits` of a plan from ``r`` at ``v`` to ``sp``: the start and the
+    half-way point in one vmapped evaluation, so that a program holds one copy of the limits
+    kernel for both (each copy is a few thousand instructions, times the planning variants).
+    The batch rollout evaluates them once per plan and passes them to both passes
+    (:func:`line_plan_first`, then :func:`line_plan_checked` where that law fails)."""
     vec = sp - r
     dist = jnp.sqrt(jnp.maximum(mdot(vec, vec), 1e-30))
     d = vec / dist
-    lo0, hi0 = limits_fn(r, d, v)
-    _, a_mid = limits_fn(0.5 * (r + sp), d, v)
+    lo, hi = jax.vmap(lambda p: limits_fn(p, d, v))(jnp.stack([r, 0.5 * (r + sp)]))
+    return SearchLimits(lo0=lo[0], hi0=hi[0], a_mid=hi[1])
+
+
+def _search(limits_fn, r, v, sp, t, candidates, samples, replans, scenario, limits):
+    """The candidates of :func:`line_plan_checked` and the check of one law."""
+    lo0, hi0, a_mid = search_limits(limits_fn, r, v, sp) if limits is None else limits
     a0 = jnp.where(jnp.isfinite(a_mid), a_mid, A0_FLOOR)
     start_ok = jnp.isfinite(lo0)
 
@@ -229,7 +249,17 @@ def _chosen(base, found, coeffs, T):
 
 
 def line_plan_checked(
-    limits_fn, r, v, sp, t, *, candidates=10, samples=16, replans=0, scenario=Scenario.FEASIBLE
+    limits_fn,
+    r,
+    v,
+    sp,
+    t,
+    *,
+    candidates=10,
+    samples=16,
+    replans=0,
+    scenario=Scenario.FEASIBLE,
+    limits: SearchLimits | None = None,
 ) -> tuple[LineState, jax.Array]:
     r""":func:`line_plan` with the limits test and the search of the module docstring.
     ``limits_fn(r, d, v) -> (lo, hi)`` gives the limits along ``d`` (NaN where infeasible).
@@ -242,8 +272,10 @@ def line_plan_checked(
     shortest ``T`` whose law respects the limits at ``samples`` points wins (ties: the earlier
     ``a0``). Returns ``(state, feasible)``; if no candidate is feasible, the state starts in
     mode ``BRAKE`` (the acceleration at its lower limit) with the paper's first law kept for
-    reference."""
-    base, a0s, Ts, check = _search(limits_fn, r, v, sp, t, candidates, samples, replans, scenario)
+    reference. ``limits``: the :func:`search_limits` of this plan, if already evaluated."""
+    base, a0s, Ts, check = _search(
+        limits_fn, r, v, sp, t, candidates, samples, replans, scenario, limits
+    )
     oks, cs = jax.vmap(lambda a: jax.vmap(lambda T: check(a, T))(Ts))(a0s)  # (4, candidates)
     found = jnp.any(oks)
     # Shortest feasible T first, then the earlier a0 (flat index: T-major order).
@@ -253,14 +285,26 @@ def line_plan_checked(
 
 
 def line_plan_first(
-    limits_fn, r, v, sp, t, *, candidates=10, samples=16, replans=0, scenario=Scenario.FEASIBLE
+    limits_fn,
+    r,
+    v,
+    sp,
+    t,
+    *,
+    candidates=10,
+    samples=16,
+    replans=0,
+    scenario=Scenario.FEASIBLE,
+    limits: SearchLimits | None = None,
 ) -> tuple[LineState, jax.Array]:
     r"""The first candidate of :func:`line_plan_checked` alone (the paper's law: its ``a0``
     and its bang-bang ``T``, checked at ``samples`` points): ``(state, ok)``. Where ``ok``,
     the state is exactly what the full search returns (that law is the shortest ``T`` and the
     first ``a0``), at 18 limit evaluations instead of 642; the batch rollout runs the full
-    search only where it is not."""
-    base, a0s, Ts, check = _search(limits_fn, r, v, sp, t, candidates, samples, replans, scenario)
+    search only where it is not. ``limits``: as :func:`line_plan_checked`'s."""
+    base, a0s, Ts, check = _search(
+        limits_fn, r, v, sp, t, candidates, samples, replans, scenario, limits
+    )
     ok, c = check(a0s[0], Ts[0])
     return _chosen(base, ok, c, Ts[0]), ok
 

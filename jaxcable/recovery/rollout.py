@@ -100,12 +100,14 @@ from jaxcable.recovery.metrics import (
 from jaxcable.recovery.planner import (
     LineState,
     LineStep,
+    SearchLimits,
     line_advance,
     line_plan,
     line_plan_checked,
     line_plan_first,
     line_replan,
     line_step,
+    search_limits,
 )
 from jaxcable.recovery.plant import (
     PlantState,
@@ -504,19 +506,22 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
             with_limits, on_line, args, idle, min(8 * block, on_line.shape[0]), axis=BATCH
         )
 
-    def plan_with(planner):
-        def plan(case, s: Sensed):
-            v_plan = jnp.where(s.end_connect, s.v_est, 0.0 * s.v_est)
-            return planner(limits_of(case), s.r_est, v_plan, s.sp, t)
+    def v_plan(s: Sensed):
+        return jnp.where(s.end_connect, s.v_est, 0.0 * s.v_est)
 
-        return plan
+    def first(case, s: Sensed):
+        # The search's starting limits, evaluated once: the second pass reuses them.
+        lim = search_limits(limits_of(case), s.r_est, v_plan(s), s.sp)
+        plan, ok = line_plan_first(limits_of(case), s.r_est, v_plan(s), s.sp, t, limits=lim)
+        return plan, ok, lim
 
-    no_plan = (carry.line, jnp.zeros(need.shape, bool))
-    args = (cases, sensed)
-    plan, ok = masked_map(plan_with(line_plan_first), need, args, no_plan, block, axis=BATCH)
-    plan, _ = masked_map(
-        plan_with(line_plan_checked), need & ~ok, args, (plan, ok), block, axis=BATCH
-    )
+    def checked(case, s: Sensed, lim: SearchLimits):
+        return line_plan_checked(limits_of(case), s.r_est, v_plan(s), s.sp, t, limits=lim)
+
+    nan = jnp.full(need.shape, jnp.nan, robot.anchors.dtype)
+    no_plan = (carry.line, jnp.zeros(need.shape, bool), SearchLimits(nan, nan, nan))
+    plan, ok, lim = masked_map(first, need, (cases, sensed), no_plan, block, axis=BATCH)
+    plan, _ = masked_map(checked, need & ~ok, (cases, sensed, lim), (plan, ok), block, axis=BATCH)
 
     def event(case, s: Sensed, adv_: LineStep, plan_: LineState):
         started = line_advance(plan_, s.r_est, s.v_est, t, s.sp, limits_of(case), **kwargs)
