@@ -346,6 +346,46 @@ def test_fig8_motion_laws_on_the_engine_limits(paper):
     assert np.all(a > lo + 1e-3) and np.all(a < hi - 1e-3)
 
 
+def test_search_limits_given_to_the_plans_change_nothing(paper):
+    # The batch rollout evaluates a plan's starting limits once (the start and half-way, one
+    # vmapped call) and gives them to both passes: the same plans as evaluating them inside,
+    # on the engine's limits and on limits where the paper's law passes (the first pass's
+    # result) and where it does not (the full search's).
+    def engine(r, d, v):
+        out = jc.limits_kernel(paper, r, d, v, 2, actuator=True)
+        return out.a_min, out.a_max
+
+    def linear(lo, hi):  # position- and speed-dependent limits, ``[lo, hi]`` at the origin
+        def fn(r, d, v):
+            return lo + 0.1 * r[0] - 0.05 * (v @ d), hi + 0.2 * r[1] + 0.1 * (v @ d)
+
+        return fn
+
+    e = jnp.array([1.85, 0.55, 0.4]) - SP
+    e = e / jnp.linalg.norm(e)
+    first_ok = []
+    cases = (
+        (engine, 1.3, -0.64),
+        (linear(-4.0, 1.0), 1.0, -1.0),  # the paper's law passes
+        (linear(-4.0, 4.0), 1.0, -0.3),  # it does not: the full search
+    )
+    for fn, dist, speed in cases:
+        r, v = SP + dist * e, speed * e
+        lim = pl.search_limits(fn, r, v, SP)
+        lo0, hi0 = fn(r, -e, v)  # along the line, towards the SP
+        np.testing.assert_allclose([lim.lo0, lim.hi0], [lo0, hi0], rtol=1e-12)
+        np.testing.assert_allclose(lim.a_mid, fn(0.5 * (r + SP), -e, v)[1], rtol=1e-12)
+        for plan in (pl.line_plan_first, pl.line_plan_checked):
+            got, ok = plan(fn, r, v, SP, 0.0, limits=lim)
+            want, ok_want = plan(fn, r, v, SP, 0.0)
+            assert bool(ok) == bool(ok_want)
+            for f in dataclasses.fields(want):
+                a, b = getattr(got, f.name), getattr(want, f.name)
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=f.name)
+        first_ok.append(bool(pl.line_plan_first(fn, r, v, SP, 0.0, limits=lim)[1]))
+    assert True in first_ok and False in first_ok, first_ok  # both passes were exercised
+
+
 def test_fig8_both_limit_sets_on_the_2_2_m_start(paper):
     """Fig. 8 with both limit sets (README block): from 2.2 m the tension-only limits (the
     previous method) brake, pass the SP by about the paper's 0.7 m and come back, with an
