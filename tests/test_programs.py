@@ -40,52 +40,36 @@ def _equal(a, b):
 def test_stored_programs_give_simulate_batch_bitwise(batch, tmp_path):
     ref = jc.simulate_batch(*batch)
     first = ProgramStore(tmp_path)
+    assert first.expect("study", "a file's digest") is False  # a named run: no hint yet
     out = first.simulate_batch(*batch)
     assert (first.exported, first.loaded) == (1, 0)
     files = list(tmp_path.glob("*.bin"))
     assert len(files) == 1 and files[0].stat().st_size > 0
     _equal(out, ref)
-    # A second call in the process reuses the program; another process (a new store on the
-    # same folder) loads it instead of tracing.
+    # A second call in the process reuses the program.
     _equal(first.simulate_batch(*batch), ref)
     assert first.exported == 1
-    second = ProgramStore(tmp_path)
-    _equal(second.simulate_batch(*batch), ref)
-    assert (second.exported, second.loaded) == (0, 1)
-    # A damaged file is exported again (and replaced).
-    files[0].write_bytes(b"not a program")
-    third = ProgramStore(tmp_path)
-    _equal(third.simulate_batch(*batch), ref)
-    assert (third.exported, third.loaded) == (1, 0)
-    assert files[0].stat().st_size > 100
-
-
-def test_a_named_run_loads_its_first_program_ahead(batch, tmp_path):
-    ref = jc.simulate_batch(*batch)
-    first = ProgramStore(tmp_path)
-    assert first.expect("study", "a file's digest") is False  # no hint yet
-    _equal(first.simulate_batch(*batch), ref)
+    # The run recorded its first program under its name.
     (hint,) = (tmp_path / "hints").glob("*.json")
-    (program,) = tmp_path.glob("*.bin")
     record = json.loads(hint.read_text())
-    assert record["key"] == program.stem and record["devices"] == [_device_id(batch)]
-    # The next run of that name loads the program in the background, then uses it.
+    assert record["key"] == files[0].stem and record["devices"] == [_device_id(batch)]
+    # Another process (a new store on the same folder) loads it instead of tracing; a run of
+    # the same name loads it ahead, in a background thread, then uses it.
     second = ProgramStore(tmp_path)
     assert second.expect("study", "a file's digest") is True
     _equal(second.simulate_batch(*batch), ref)
     assert (second.exported, second.loaded, second.ahead) == (0, 1, 1)
     _equal(second.simulate_batch(*batch), ref)  # kept: not loaded again
     assert (second.loaded, second.ahead) == (1, 1)
-    # Another name has no hint.
-    assert ProgramStore(tmp_path).expect("study", "another file") is False
-    # A stale hint (a program of another key) is loaded ahead but not used.
-    shutil.copy(program, tmp_path / "0000.bin")
+    assert ProgramStore(tmp_path).expect("study", "another file") is False  # no hint
+    # A stale hint (a program of another key) is loaded ahead but not used, then rewritten.
+    shutil.copy(files[0], tmp_path / "0000.bin")
     hint.write_text(json.dumps({**record, "key": "0000"}))
-    third = ProgramStore(tmp_path)
-    assert third.expect("study", "a file's digest") is True
-    _equal(third.simulate_batch(*batch), ref)
-    assert (third.exported, third.loaded, third.ahead) == (0, 1, 0)
-    assert json.loads(hint.read_text()) == record  # the run's own program, recorded again
+    stale = ProgramStore(tmp_path)
+    assert stale.expect("study", "a file's digest") is True
+    _equal(stale.simulate_batch(*batch), ref)
+    assert (stale.exported, stale.loaded, stale.ahead) == (0, 1, 0)
+    assert json.loads(hint.read_text()) == record
     # A damaged hint, or one naming a missing program or device, loads nothing ahead.
     for text in (
         "{",
@@ -94,6 +78,12 @@ def test_a_named_run_loads_its_first_program_ahead(batch, tmp_path):
     ):
         hint.write_text(text)
         assert ProgramStore(tmp_path).expect("study", "a file's digest") is False, text
+    # A damaged file is exported again (and replaced).
+    files[0].write_bytes(b"not a program")
+    third = ProgramStore(tmp_path)
+    _equal(third.simulate_batch(*batch), ref)
+    assert (third.exported, third.loaded) == (1, 0)
+    assert files[0].stat().st_size > 100
 
 
 def _device_id(batch):

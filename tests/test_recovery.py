@@ -346,15 +346,12 @@ def test_fig8_motion_laws_on_the_engine_limits(paper):
     assert np.all(a > lo + 1e-3) and np.all(a < hi - 1e-3)
 
 
-def test_search_limits_given_to_the_plans_change_nothing(paper):
+def test_search_limits_given_to_the_plans_change_nothing():
     # The batch rollout evaluates a plan's starting limits once (the start and half-way, one
     # vmapped call) and gives them to both passes: the same plans as evaluating them inside,
-    # on the engine's limits and on limits where the paper's law passes (the first pass's
-    # result) and where it does not (the full search's).
-    def engine(r, d, v):
-        out = jc.limits_kernel(paper, r, d, v, 2, actuator=True)
-        return out.a_min, out.a_max
-
+    # where the paper's law passes (the first pass's result) and where it does not (the full
+    # search's). (Eager calls: the engine's limits kernel would cost ~10 s here; the rollout
+    # tests cover it.)
     def linear(lo, hi):  # position- and speed-dependent limits, ``[lo, hi]`` at the origin
         def fn(r, d, v):
             return lo + 0.1 * r[0] - 0.05 * (v @ d), hi + 0.2 * r[1] + 0.1 * (v @ d)
@@ -365,7 +362,6 @@ def test_search_limits_given_to_the_plans_change_nothing(paper):
     e = e / jnp.linalg.norm(e)
     first_ok = []
     cases = (
-        (engine, 1.3, -0.64),
         (linear(-4.0, 1.0), 1.0, -1.0),  # the paper's law passes
         (linear(-4.0, 4.0), 1.0, -0.3),  # it does not: the full search
     )
