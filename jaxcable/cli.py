@@ -681,19 +681,20 @@ def _load_ahead(args: argparse.Namespace) -> None:
     from jaxcable.runs.programs import store_for_cache
 
     store = store_for_cache()
+    if store is None:
+        return
     try:
         text = hashlib.sha256(Path(args.config).read_bytes()).hexdigest()
     except OSError:
         return  # the file's error comes from load_study
-    if store is not None:
-        store.expect(
-            "study",
-            str(Path(args.config).resolve()),
-            text,
-            list(args.overrides),
-            args.chunk_states,
-            args.dtype,
-        )
+    store.expect(
+        "study",
+        str(Path(args.config).resolve()),
+        text,
+        list(args.overrides),
+        args.chunk_states,
+        args.dtype,
+    )
 
 
 def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:

@@ -511,8 +511,9 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
 
     def first(case, s: Sensed):
         # The search's starting limits, evaluated once: the second pass reuses them.
-        lim = search_limits(limits_of(case), s.r_est, v_plan(s), s.sp)
-        plan, ok = line_plan_first(limits_of(case), s.r_est, v_plan(s), s.sp, t, limits=lim)
+        fn, v = limits_of(case), v_plan(s)
+        lim = search_limits(fn, s.r_est, v, s.sp)
+        plan, ok = line_plan_first(fn, s.r_est, v, s.sp, t, limits=lim)
         return plan, ok, lim
 
     def checked(case, s: Sensed, lim: SearchLimits):
@@ -1061,7 +1062,13 @@ def simulate_batch(
     its own slice of the batch, with no communication). Returns a
     :class:`~jaxcable.recovery.types.Summary` with leading axis ``B``."""
     fun, args, n = batch_program(robot, cases, settings, devices=devices)
-    return jax.tree_util.tree_map(lambda x: x if x.shape[0] == n else x[:n], fun(*args))
+    return batch_rows(fun(*args), n)
+
+
+def batch_rows(summary, n: int):
+    """The first ``n`` rows of a padded batch's ``summary`` (:func:`batch_program`); no slice
+    where nothing was padded (an eager slice is a small compilation per shape)."""
+    return jax.tree_util.tree_map(lambda x: x if x.shape[0] == n else x[:n], summary)
 
 
 def batch_program(

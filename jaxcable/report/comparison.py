@@ -667,11 +667,10 @@ def survivability(ds) -> dict:
         return np.moveaxis(np.asarray(da.values), da.get_axis_num("planning"), 0)
 
     # (NumPy indexing, not xarray's: its first indexing imports dask where it is installed.)
-    sims = by_variant("simulated").astype(bool)
+    sim = by_variant("simulated")[0].astype(bool)
     cleans = by_variant("clean").astype(bool)
     reacheds = by_variant("reached_sp").astype(bool)
     times = by_variant("recovery_time_s").astype(float)
-    sim = sims[0]
     keys = failure_keys(ds)
     order = list(dict.fromkeys(k for k, ok in zip(keys, sim, strict=True) if ok))
     order.sort(key=lambda k: (isinstance(k, str), tuple(map(int, str(k).split("-")))))

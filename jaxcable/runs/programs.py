@@ -43,7 +43,7 @@ from pathlib import Path
 import jax
 
 from jaxcable.recovery.metrics import Summary
-from jaxcable.recovery.rollout import batch_program
+from jaxcable.recovery.rollout import batch_program, batch_rows
 from jaxcable.xla import ROLLOUT_OPTIONS, traced
 
 __all__ = ["FOLDER", "ProgramStore", "store_for_cache"]
@@ -155,8 +155,7 @@ class ProgramStore:
             self._calls[key] = call
             self._record(key, devs)
         out = fun(*args) if call is False else Summary(*call(leaves))
-        # (No slice where nothing was padded: an eager slice is a small compilation per shape.)
-        return jax.tree_util.tree_map(lambda x: x if x.shape[0] == n else x[:n], out)
+        return batch_rows(out, n)
 
     def _record(self, key, devices) -> None:
         """Record ``key`` as the program of the run :meth:`expect` named (once)."""
