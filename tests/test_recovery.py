@@ -346,40 +346,84 @@ def test_fig8_motion_laws_on_the_engine_limits(paper):
     assert np.all(a > lo + 1e-3) and np.all(a < hi - 1e-3)
 
 
-def test_search_limits_given_to_the_plans_change_nothing():
-    # The batch rollout evaluates a plan's starting limits once (the start and half-way, one
-    # vmapped call) and gives them to both passes: the same plans as evaluating them inside,
-    # where the paper's law passes (the first pass's result) and where it does not (the full
-    # search's). (Eager calls: the engine's limits kernel would cost ~10 s here; the rollout
-    # tests cover it.)
-    def linear(lo, hi):  # position- and speed-dependent limits, ``[lo, hi]`` at the origin
-        def fn(r, d, v):
-            return lo + 0.1 * r[0] - 0.05 * (v @ d), hi + 0.2 * r[1] + 0.1 * (v @ d)
+def _linear(lo, hi, k=1.0):  # position- and speed-dependent limits, ``[lo, hi]`` at the origin
+    def fn(r, d, v):
+        return lo + 0.1 * k * r[0] - 0.05 * (v @ d), hi + 0.2 * k * r[1] + 0.1 * (v @ d)
 
-        return fn
+    return fn
 
+
+#: (limits, distance to the SP [m], speed towards it [m/s]): the paper's law passes; it does
+#: not and a later candidate does; none does (the plan starts braking). Eager calls on closed
+#: forms: the engine's limits kernel would cost ~10 s here; the rollout tests cover it.
+SEARCH_CASES = (
+    (_linear(-4.0, 1.0), 1.0, -1.0),
+    (_linear(-4.0, 4.0), 1.0, -0.3),
+    (_linear(-0.2, 0.3), 1.0, -1.5),
+)
+
+
+def test_search_checks_the_candidates_in_order_and_takes_the_first_admissible():
+    """The plan's search (one law per iteration of a while loop, stopping at the first
+    admissible one) gives the law of the exhaustive rule: every candidate checked, the
+    shortest admissible ``T`` first, then the earlier ``a0``; its starting limits, given or
+    evaluated inside, give the same plan; the new line's first step with them equals the step
+    that evaluates them."""
     e = jnp.array([1.85, 0.55, 0.4]) - SP
     e = e / jnp.linalg.norm(e)
-    first_ok = []
-    cases = (
-        (linear(-4.0, 1.0), 1.0, -1.0),  # the paper's law passes
-        (linear(-4.0, 4.0), 1.0, -0.3),  # it does not: the full search
-    )
-    for fn, dist, speed in cases:
+    chosen = []
+    for fn, dist, speed in SEARCH_CASES:
         r, v = SP + dist * e, speed * e
         lim = pl.search_limits(fn, r, v, SP)
         lo0, hi0 = fn(r, -e, v)  # along the line, towards the SP
         np.testing.assert_allclose([lim.lo0, lim.hi0], [lo0, hi0], rtol=1e-12)
         np.testing.assert_allclose(lim.a_mid, fn(0.5 * (r + SP), -e, v)[1], rtol=1e-12)
-        for plan in (pl.line_plan_first, pl.line_plan_checked):
-            got, ok = plan(fn, r, v, SP, 0.0, limits=lim)
-            want, ok_want = plan(fn, r, v, SP, 0.0)
-            assert bool(ok) == bool(ok_want)
-            for f in dataclasses.fields(want):
-                a, b = getattr(got, f.name), getattr(want, f.name)
-                np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=f.name)
-        first_ok.append(bool(pl.line_plan_first(fn, r, v, SP, 0.0, limits=lim)[1]))
-    assert True in first_ok and False in first_ok, first_ok  # both passes were exercised
+        got, ok = pl.line_plan_checked(fn, r, v, SP, 0.0, limits=lim)
+        want, ok_want = pl.line_plan_checked(fn, r, v, SP, 0.0)
+        assert bool(ok) == bool(ok_want)
+        for f in dataclasses.fields(want):
+            a, b = getattr(got, f.name), getattr(want, f.name)
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=f.name)
+        # The exhaustive rule, every candidate checked: (a0, T) grid, T-major first admissible.
+        base, a0s, Ts, check = pl._search(fn, r, v, SP, 0.0, 10, 16, 0, 1, None)
+        oks = np.array([[bool(check(a, T)[0]) for T in Ts] for a in a0s])  # (4, 10)
+        if oks.any():
+            j, i = np.argwhere(oks.T)[0]  # shortest T, then the earlier a0
+            c = check(a0s[i], Ts[j])[1]
+            np.testing.assert_allclose(np.asarray(got.coeffs), np.asarray(c), rtol=1e-13)
+            np.testing.assert_allclose(float(got.T), float(Ts[j]), rtol=1e-15)
+            assert int(got.mode) == pl.FOLLOW and bool(ok)
+            chosen.append(int(j * 4 + i))
+        else:
+            assert int(got.mode) == pl.BRAKE and not bool(ok)
+            chosen.append(None)
+        # The first step of the new line: the search's starting limits are its limits.
+        kw = dict(resolution=0.05, kp=100.0, kd=20.0, max_replans=3)
+        given = pl.line_advance(got, r, v, 0.0, SP, fn, limits=(lim.lo0, lim.hi0), **kw)
+        inside = pl.line_advance(got, r, v, 0.0, SP, fn, **kw)
+        for a, b in zip(jax.tree.leaves(given), jax.tree.leaves(inside), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # The paper's law; a later candidate; none.
+    assert chosen[0] == 0 and chosen[1] not in (0, None) and chosen[2] is None, chosen
+
+
+def test_plan_gradient_goes_through_the_search():
+    """``jax.grad`` through the while loop of the search (its inputs stopped): the chosen
+    law's polynomial depends on the limits' parameter (its ``a0`` and ``T``) as central
+    differences say, where the chosen candidate does not change."""
+    e = jnp.array([1.85, 0.55, 0.4]) - SP
+    e = e / jnp.linalg.norm(e)
+    r, v = SP + 1.0 * e, -0.3 * e
+
+    def f(k):
+        plan, _ = pl.line_plan_checked(_linear(-4.0, 4.0, k), r, v, SP, 0.0)
+        return plan.coeffs[2] + plan.T
+
+    g = float(jax.grad(f)(1.0))
+    h = 1e-6
+    fd = (float(f(1.0 + h)) - float(f(1.0 - h))) / (2 * h)
+    assert abs(fd) > 1e-3, fd
+    np.testing.assert_allclose(g, fd, rtol=1e-6)
 
 
 def test_fig8_both_limit_sets_on_the_2_2_m_start(paper):

@@ -66,7 +66,7 @@ __all__ = [
     "OVERSHOOT",
     "FINAL",
     "line_plan_checked",
-    "line_plan_first",
+    "line_direction",
 ]
 
 
@@ -155,13 +155,22 @@ class LineState:
     scenario: jax.Array
 
 
-def line_plan(r, v, sp, t, a0, *, replans=0, scenario=Scenario.FEASIBLE) -> LineState:
-    r"""A new line from ``r`` to ``sp`` and its polynomial from the speed ``v . d`` with the
-    initial acceleration ``a0`` (the limit at half distance; the caller evaluates it)."""
+def line_direction(r, sp) -> tuple[jax.Array, jax.Array]:
+    r"""``(d, length)`` of the line from ``r`` to ``sp``: the unit direction (``(1, 0, 0)``
+    for a line of zero length) and the distance. The one definition of a line's direction: the
+    limits a plan's search evaluates at its start are those of its first step
+    (:func:`search_limits`, :func:`line_advance`'s ``limits``)."""
     vec = sp - r
     n2 = mdot(vec, vec)
     length = safe_sqrt(n2)
     d = jnp.where(n2 > 0, vec / jnp.where(length > 0, length, 1.0), jnp.array([1.0, 0, 0]))
+    return d, length
+
+
+def line_plan(r, v, sp, t, a0, *, replans=0, scenario=Scenario.FEASIBLE) -> LineState:
+    r"""A new line from ``r`` to ``sp`` and its polynomial from the speed ``v . d`` with the
+    initial acceleration ``a0`` (the limit at half distance; the caller evaluates it)."""
+    d, length = line_direction(r, sp)
     v0 = mdot(v, d)
     T = jnp.maximum(bang_bang_time(length, v0, a0), 1e-3)
     zero = jnp.zeros((), r.dtype)
@@ -192,11 +201,10 @@ def search_limits(limits_fn, r, v, sp) -> SearchLimits:
     r"""The :class:`SearchLimits` of a plan from ``r`` at ``v`` to ``sp``: the start and the
     half-way point in one vmapped evaluation, so that a program holds one copy of the limits
     kernel for both (each copy is a few thousand instructions, times the planning variants).
-    The batch rollout evaluates them once per plan and passes them to both passes
-    (:func:`line_plan_first`, then :func:`line_plan_checked` where that law fails)."""
-    vec = sp - r
-    dist = jnp.sqrt(jnp.maximum(mdot(vec, vec), 1e-30))
-    d = vec / dist
+    The batch rollout evaluates them once per plan, gives them to :func:`line_plan_checked`
+    and the start's to the new line's first step (:func:`line_advance`'s ``limits``: the same
+    point, direction and velocity)."""
+    d, _ = line_direction(r, sp)
     lo, hi = jax.vmap(lambda p: limits_fn(p, d, v))(jnp.stack([r, 0.5 * (r + sp)]))
     return SearchLimits(lo0=lo[0], hi0=hi[0], a_mid=hi[1])
 
@@ -272,41 +280,37 @@ def line_plan_checked(
     shortest ``T`` whose law respects the limits at ``samples`` points wins (ties: the earlier
     ``a0``). Returns ``(state, feasible)``; if no candidate is feasible, the state starts in
     mode ``BRAKE`` (the acceleration at its lower limit) with the paper's first law kept for
-    reference. ``limits``: the :func:`search_limits` of this plan, if already evaluated."""
+    reference. ``limits``: the :func:`search_limits` of this plan, if already evaluated.
+
+    The candidates are checked in that order (shortest ``T`` first, then ``a0``), one law per
+    iteration of a ``lax.while_loop`` that stops at the first admissible one: the paper's law
+    first, so that where it is admissible the plan costs its ``samples`` limit evaluations
+    (plus the two of :func:`search_limits`), and ``4 * candidates * samples`` where none is.
+    Under ``jax.vmap`` the loop runs until every sample of the batch has found its law (the
+    others' results are kept). One check in the program, whatever the number of candidates:
+    each call site of the limits kernel is a few thousand instructions, times the planning
+    variants. The search is a yes or no: only the chosen law's polynomial carries a derivative
+    (the loop's own inputs are stopped), so ``jax.grad`` goes through the plan."""
     base, a0s, Ts, check = _search(
         limits_fn, r, v, sp, t, candidates, samples, replans, scenario, limits
     )
-    oks, cs = jax.vmap(lambda a: jax.vmap(lambda T: check(a, T))(Ts))(a0s)  # (4, candidates)
-    found = jnp.any(oks)
-    # Shortest feasible T first, then the earlier a0 (flat index: T-major order).
-    flat = jnp.argmax(oks.T.reshape(-1))
-    j, i = flat // a0s.shape[0], flat % a0s.shape[0]
-    return _chosen(base, found, cs[i, j], Ts[j]), found
+    n_a = a0s.shape[0]
+    a0s_s, Ts_s = jax.lax.stop_gradient(a0s), jax.lax.stop_gradient(Ts)
 
+    def body(carry):
+        k, _ = carry
+        ok, _ = check(a0s_s[k % n_a], Ts_s[k // n_a])  # T-major: every a0 of a T, then the next
+        return k + 1, ok
 
-def line_plan_first(
-    limits_fn,
-    r,
-    v,
-    sp,
-    t,
-    *,
-    candidates=10,
-    samples=16,
-    replans=0,
-    scenario=Scenario.FEASIBLE,
-    limits: SearchLimits | None = None,
-) -> tuple[LineState, jax.Array]:
-    r"""The first candidate of :func:`line_plan_checked` alone (the paper's law: its ``a0``
-    and its bang-bang ``T``, checked at ``samples`` points): ``(state, ok)``. Where ``ok``,
-    the state is exactly what the full search returns (that law is the shortest ``T`` and the
-    first ``a0``), at 18 limit evaluations instead of 642; the batch rollout runs the full
-    search only where it is not. ``limits``: as :func:`line_plan_checked`'s."""
-    base, a0s, Ts, check = _search(
-        limits_fn, r, v, sp, t, candidates, samples, replans, scenario, limits
-    )
-    ok, c = check(a0s[0], Ts[0])
-    return _chosen(base, ok, c, Ts[0]), ok
+    def more(carry):
+        k, ok = carry
+        return (k < n_a * candidates) & ~ok
+
+    k, found = jax.lax.while_loop(more, body, (jnp.zeros((), jnp.int32), jnp.zeros((), bool)))
+    k = jnp.where(found, k - 1, 0)  # the admissible law (none: the paper's, kept for reference)
+    i, j = k % n_a, k // n_a
+    c = quintic(jnp.zeros((), r.dtype), mdot(v, base.d), a0s[i], base.length, Ts[j])
+    return _chosen(base, found, c, Ts[j]), found
 
 
 class LineStep(NamedTuple):
@@ -329,7 +333,9 @@ class LineStep(NamedTuple):
     clipped: jax.Array
 
 
-def line_advance(state: LineState, r, v, t, sp, limits_fn, *, resolution, kp, kd, max_replans):
+def line_advance(
+    state: LineState, r, v, t, sp, limits_fn, *, resolution, kp, kd, max_replans, limits=None
+):
     r"""One control step along the line, without planning: a new line from rest, when one is
     due, is left to the caller (``replan`` in the result; :func:`line_replan`), so that a batch
     plans only for the samples that need it.
@@ -344,6 +350,9 @@ def line_advance(state: LineState, r, v, t, sp, limits_fn, *, resolution, kp, kd
             (0: exact).
         kp, kd: feedback gains on the polynomial's position and speed [1/s^2, 1/s].
         max_replans: bound on new polynomials (the point P's and the ways back).
+        limits: ``(lo, hi)`` at ``r`` along ``state.d`` at ``v``, if already evaluated (the
+            first step of a line planned from ``r`` at ``v``: its start, where the rounding
+            along the line moves nothing; :func:`search_limits` has them), else None.
 
     Returns:
         :class:`LineStep`.
@@ -352,7 +361,10 @@ def line_advance(state: LineState, r, v, t, sp, limits_fn, *, resolution, kp, kd
     s_q = jnp.where(
         resolution > 0, jnp.floor(s / jnp.where(resolution > 0, resolution, 1.0)) * resolution, s
     )
-    lo, hi = limits_fn(r + (s_q - s) * state.d, state.d, v)
+    if limits is None:
+        lo, hi = limits_fn(r + (s_q - s) * state.d, state.d, v)
+    else:
+        lo, hi = limits
     sv = mdot(v, state.d)
     feasible = jnp.isfinite(lo) & jnp.isfinite(hi)
     lo_ = jnp.where(feasible, lo, 0.0)

@@ -100,11 +100,9 @@ from jaxcable.recovery.metrics import (
 from jaxcable.recovery.planner import (
     LineState,
     LineStep,
-    SearchLimits,
     line_advance,
     line_plan,
     line_plan_checked,
-    line_plan_first,
     line_replan,
     line_step,
     search_limits,
@@ -467,9 +465,10 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
     only for the samples whose event fired
     (:func:`jaxcable.batching.masked_map`): the connecting path ended (plan from the measured
     velocity, then advance the new line) or the end effector stopped off the SP (plan from
-    rest at the stop). At most one plan per sample and step. Planning in two passes: the
-    paper's law first (18 limit evaluations); the full search (642) only where that law is not
-    admissible (where it is, it is what the search returns)."""
+    rest at the stop). At most one plan per sample and step, in one masked pass: the search's
+    starting limits (2 limit evaluations, also the new line's first step's), then the
+    candidate laws in order until one is admissible (16 evaluations each: the paper's law
+    alone where it is admissible, up to 640; :func:`line_plan_checked`)."""
     robot, settings, t, block = ctx.robot, ctx.settings, ctx.t, ctx.block
     kwargs = _line_kwargs(settings)
     m, delay = robot.n_cables, settings.detection_delay
@@ -509,27 +508,20 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
     def v_plan(s: Sensed):
         return jnp.where(s.end_connect, s.v_est, 0.0 * s.v_est)
 
-    def first(case, s: Sensed):
-        # The search's starting limits, evaluated once: the second pass reuses them.
+    def event(case, s: Sensed, adv_: LineStep):
+        # One plan: the search's starting limits once (the search and the new line's first
+        # step share them), the candidates in order until one is admissible.
         fn, v = limits_of(case), v_plan(s)
         lim = search_limits(fn, s.r_est, v, s.sp)
-        plan, ok = line_plan_first(fn, s.r_est, v, s.sp, t, limits=lim)
-        return plan, ok, lim
-
-    def checked(case, s: Sensed, lim: SearchLimits):
-        return line_plan_checked(limits_of(case), s.r_est, v_plan(s), s.sp, t, limits=lim)
-
-    nan = jnp.full(need.shape, jnp.nan, robot.anchors.dtype)
-    no_plan = (carry.line, jnp.zeros(need.shape, bool), SearchLimits(nan, nan, nan))
-    plan, ok, lim = masked_map(first, need, (cases, sensed), no_plan, block, axis=BATCH)
-    plan, _ = masked_map(checked, need & ~ok, (cases, sensed, lim), (plan, ok), block, axis=BATCH)
-
-    def event(case, s: Sensed, adv_: LineStep, plan_: LineState):
-        started = line_advance(plan_, s.r_est, s.v_est, t, s.sp, limits_of(case), **kwargs)
-        back = line_replan(adv_, plan_, t)
+        plan, _ = line_plan_checked(fn, s.r_est, v, s.sp, t, limits=lim)
+        # The connecting path ended: the new line's first step, at its start (v = v_est).
+        started = line_advance(
+            plan, s.r_est, s.v_est, t, s.sp, fn, limits=(lim.lo0, lim.hi0), **kwargs
+        )
+        back = line_replan(adv_, plan, t)  # stopped off the SP: the way back from rest
         return jax.tree_util.tree_map(lambda a, b: jnp.where(s.end_connect, a, b), started, back)
 
-    return masked_map(event, need, (cases, sensed, adv, plan), adv, block, axis=BATCH)
+    return masked_map(event, need, (cases, sensed, adv), adv, block, axis=BATCH)
 
 
 def transition(ctx: StepContext, carry: Carry, s: Sensed, lo: LineStep) -> Transition:
