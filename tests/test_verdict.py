@@ -21,6 +21,7 @@ from jaxcable.recovery.connecting import Connect, connect_iterative
 from jaxcable.recovery.planner import LineStep, line_plan
 from jaxcable.recovery.plant import rest_state
 from jaxcable.recovery.types import Phase, planning_settings
+from jaxcable.runs.programs import store_for_cache
 
 ROOT = Path(__file__).resolve().parent.parent
 SWEEPS = ROOT / "sweeps"
@@ -229,14 +230,16 @@ def small():
 
 def _run(spec, planning, idx, **settings):
     """The states ``idx`` of the small study in a batch of 16 (padded with the last), the
-    variant as data as in the study: every run here shares one compilation, the study's own
-    (its chunks are 16 states: tests/test_studies.py compiles the same program)."""
+    variant as data as in the study, through the session's program store as a study runs its
+    chunks (:func:`jaxcable.runs.programs.store_for_cache`; the store equals
+    ``simulate_batch`` bitwise, tests/test_programs.py): every run here shares one program,
+    the study's own (its chunks are 16 states: tests/test_studies.py runs the same one)."""
     idx = np.asarray(idx)
     padded = np.concatenate([idx, np.repeat(idx[-1:], 16 - len(idx))])
     cases = spec.states.take(padded).cases(jnp.float64)
     st = planning_settings(spec.settings, planning, among=spec.planning)
     st = dataclasses.replace(st, **settings)
-    s = jc.simulate_batch(spec.robot, cases, st)
+    s = store_for_cache().simulate_batch(spec.robot, cases, st)
     return jax.tree_util.tree_map(lambda x: x[: len(idx)], s), cases, st
 
 
