@@ -17,9 +17,9 @@ import zarr
 from jaxcable.errors import ConfigError, StoreError
 from jaxcable.io import load_study, open_study
 from jaxcable.recovery import simulate
-from jaxcable.recovery.rollout import rollout
 from jaxcable.recovery.types import planning_settings
 from jaxcable.runs import run_study
+from jaxcable.runs.programs import store_for_cache
 from jaxcable.studies import (
     Interval,
     Levels,
@@ -39,11 +39,17 @@ RTOL = 1e-9
 
 @pytest.fixture(scope="module")
 def small():
+    # Through the session's program store, as a study runs its chunks (the store equals
+    # simulate_batch bitwise: tests/test_programs.py): one program with the CLI study below
+    # and tests/test_verdict.py's audit.
     loaded = load_study(SMALL)
-    before = rollout._cache_size()
-    ds = compute(loaded.spec, loaded.chunk_states)
-    # The planning variant is data: the study's three variants share one compilation.
-    assert rollout._cache_size() - before <= 1, rollout._cache_size() - before
+    store = store_for_cache()
+    before = store.exported + store.loaded, len(store._calls)
+    ds = compute(loaded.spec, loaded.chunk_states, simulate=store.simulate_batch)
+    # The planning variant is data: the study's three variants share one program (traced or
+    # loaded at most once: one key).
+    assert store.exported + store.loaded - before[0] <= 1
+    assert len(store._calls) - before[1] <= 1, len(store._calls) - before[1]
     return loaded, ds
 
 

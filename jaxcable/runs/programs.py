@@ -18,7 +18,7 @@ that exports it, so a cold and a warm run compute the same program (the tests ch
 equals :func:`jaxcable.recovery.rollout.simulate_batch` bitwise). A file that cannot be read
 is exported again; a batch whose program cannot be exported runs as before.
 
-Loading a kept program is itself ~2-3 s for the study's rollout (XLA rebuilding its ~70,000
+Loading a kept program is itself ~2-3 s for the study's rollout (XLA rebuilding its ~50,000
 instructions, not the file's size), so a process that knows what it will run loads it ahead,
 in a background thread, while it does other work (:meth:`ProgramStore.expect`): the command
 line names its run (the study file's bytes, the overrides and options) before it reads the

@@ -220,12 +220,20 @@ def iter_study_chunks(
         yield collect(pending)
 
 
-def compute(spec: StudySpec, chunk_states: int = DEFAULT_CHUNK_STATES, *, devices=None):
+def compute(
+    spec: StudySpec,
+    chunk_states: int = DEFAULT_CHUNK_STATES,
+    *,
+    devices=None,
+    simulate=simulate_batch,
+):
     r"""Roll out a whole study in memory; returns the labelled :class:`xarray.Dataset` (the
-    layout of a store written by :func:`jaxcable.runs.run_study`)."""
+    layout of a store written by :func:`jaxcable.runs.run_study`). ``simulate``: the batch
+    rollout, as for :func:`iter_study_chunks` (e.g. a program store's ``simulate_batch``)."""
     layout = study_layout(spec, chunk_states)
     arrays = layout.empty()
-    for _, region, values in iter_study_chunks(spec, layout.plan, devices=devices):
+    chunks = iter_study_chunks(spec, layout.plan, devices=devices, simulate=simulate)
+    for _, region, values in chunks:
         for name, value in values.items():
             arrays[name][region] = value
     return layout.dataset(arrays)
