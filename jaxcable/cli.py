@@ -25,7 +25,8 @@ traceback (please report it with ``jaxcable info``).
 
 At start-up the command line (not the library) configures JAX: float64; the persistent
 compilation cache in ``$JAXCABLE_CACHE_DIR`` (default ``~/.cache/jaxcable/xla``; ``--no-cache``
-or ``JAXCABLE_NO_CACHE=1`` turn it off); and on a CPU-only machine one JAX device per core
+or ``JAXCABLE_NO_CACHE=1`` turn it off), beside which the traced programs are kept
+(:mod:`jaxcable.runs.programs`); and on a CPU-only machine one JAX device per core
 (``XLA_FLAGS=--xla_force_host_platform_device_count``, unless set), so that batches shard over
 every core. User-facing cable numbers are 1-based as in the paper ("cable 3").
 """
@@ -495,6 +496,22 @@ def _configure(args: argparse.Namespace) -> None:
             )
 
 
+def _keeping_programs():
+    r"""The command's traced programs kept beside the compilation cache (none without one):
+    the acceleration limits' programs (a study's workspace test, the limits table) and the
+    tuner's derivative are loaded, not traced, by a later run (:mod:`jaxcable.xla`,
+    :mod:`jaxcable.runs.programs`). For the command's duration only (an in-process
+    :func:`main` leaves the library as it was)."""
+    import jax
+
+    if not jax.config.jax_compilation_cache_dir:
+        return contextlib.nullcontext()
+    from jaxcable.runs.programs import store_for_cache
+    from jaxcable.xla import keeping_programs
+
+    return keeping_programs(store_for_cache())
+
+
 def _progress(args) -> bool:
     if getattr(args, "progress", None) is not None:
         return bool(args.progress)
@@ -673,6 +690,22 @@ def _survivability(out) -> None:
     print(f"{out}: by {what} (95 % Wilson intervals)\n{table}", end="")
 
 
+def _import_ahead(name: str) -> None:
+    r"""Import the module ``name`` in a background thread (a daemon: the command does not wait
+    for it), for a later step of the command: the import overlaps the waits of the work
+    before it (a program's load, the chunks' computation). Python's import lock makes the
+    step's own import wait for it, never import twice."""
+    import importlib
+    import threading
+
+    def load():
+        with contextlib.suppress(Exception):  # a failing import fails again where it is used
+            importlib.import_module(name)
+
+    if name not in sys.modules:
+        threading.Thread(target=load, name=f"jaxcable-import-{name}", daemon=True).start()
+
+
 def _load_ahead(args: argparse.Namespace) -> None:
     """Start loading the rollout program the last run of this command used (in a background
     thread, while the study is read and its states checked; :meth:`ProgramStore.expect`)."""
@@ -734,6 +767,9 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         file=sys.stderr,
     )
     _RESUME["hint"] = f"finished chunks are kept in {args.out}; run the same command to resume"
+    table = shard is None and len(spec.states.cables) > 1
+    if table:
+        _import_ahead("xarray")  # the survivability table's (0.4 s), while the chunks run
     rep = run_study(
         spec,
         args.out,
@@ -744,7 +780,7 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         shard=shard,
     )
     _report(args.out, rep, "rollouts", "rollouts/s")
-    if shard is None and len(spec.states.cables) > 1:
+    if table:
         _survivability(args.out)
     if keep and shard is None:
         keep_trajectories(spec, args.out, keep, args.decimate)
@@ -1138,9 +1174,11 @@ def _main(argv: Sequence[str] | None, *, restore: bool) -> int:
                 file=sys.stderr,
             )
             return EXIT_USER_ERROR
-        if args.command != "example":
-            _configure(args)
-        return COMMANDS[args.command](args, parser)
+        if args.command == "example":
+            return COMMANDS[args.command](args, parser)
+        _configure(args)
+        with _keeping_programs():
+            return COMMANDS[args.command](args, parser)
     except JaxcableError as err:
         print(f"jaxcable: error: {err.cli_message()}", file=sys.stderr)
         return EXIT_USER_ERROR

@@ -24,10 +24,21 @@ the same function is a plain ``jax.jit``, inlined into the caller's program and 
 the caller's options. XLA refuses an option it does not know, so they are only set for the
 jaxlib versions they were measured on (:data:`MEASURED`); elsewhere the programs compile with XLA's
 defaults.
+
+**Kept programs.** A program made with ``jit_rollout(..., keep=NAME)`` may be kept traced (on
+disk, by the run layer: :mod:`jaxcable.runs.programs`) so that a later process skips its trace:
+while a keeper is installed (:func:`keeping_programs`), its top-level calls go through the
+keeper, which runs the kept program of the call's arguments (their shapes, dtypes, tree and
+static arguments, and ``NAME``) or traces, keeps and runs it. ``NAME`` (a tuple of JSON-able
+values) must hold everything the trace depends on besides the arguments and the package's
+source: the values a closure captures (the tuner's objective kind and weights, say). Calls
+inside a caller's transform, and every call while no keeper is installed (the library's
+default), are the plain jitted call. This module only calls the keeper; it writes nothing.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from importlib import metadata
 
@@ -63,12 +74,38 @@ def traced(*trees) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(trees))
 
 
+#: The keeper of traced programs of this process (:func:`keeping_programs`), or None.
+_KEEPER = None
+
+
+@contextlib.contextmanager
+def keeping_programs(keeper):
+    r"""Within the block, top-level calls of the programs made with ``jit_rollout(...,
+    keep=NAME)`` go through ``keeper`` (None: none do), an object with ``call(program, args,
+    kwargs)`` that returns what ``program.tuned(*args, **kwargs)`` returns (see the module
+    docstring; :class:`jaxcable.runs.programs.ProgramStore` is one). The keeper of the block
+    before is restored on the way out."""
+    global _KEEPER
+    before, _KEEPER = _KEEPER, keeper
+    try:
+        yield keeper
+    finally:
+        _KEEPER = before
+
+
 class _RolloutJit:
     """A jitted function compiled with :data:`ROLLOUT_OPTIONS` when called at the top level,
     and as a plain ``jax.jit`` (inlined into the caller's program) when called with traced
-    arguments: JAX refuses ``compiler_options`` on a nested jit."""
+    arguments: JAX refuses ``compiler_options`` on a nested jit. With ``keep`` (a name), a
+    top-level call goes through the installed keeper, if any (:func:`keeping_programs`)."""
 
-    def __init__(self, fun, kwargs):
+    def __init__(self, fun, kwargs, keep=None):
+        self.fun = fun
+        self.keep = None if keep is None else tuple(keep)
+        names = kwargs.get("static_argnames", ())
+        self.static_argnames = (names,) if isinstance(names, str) else tuple(names)
+        if "static_argnums" in kwargs and keep is not None:
+            raise TypeError("jit_rollout: keep= takes static arguments by name only")
         self._plain = jax.jit(fun, **kwargs)
         self._tuned = (
             jax.jit(fun, compiler_options=dict(ROLLOUT_OPTIONS), **kwargs)
@@ -77,9 +114,16 @@ class _RolloutJit:
         )
         functools.update_wrapper(self, fun)
 
+    @property
+    def tuned(self):
+        """The top-level jitted call (with the options), never through a keeper."""
+        return self._tuned
+
     def __call__(self, *args, **kwargs):
-        if self._tuned is self._plain or traced(args, kwargs):
+        if traced(args, kwargs):
             return self._plain(*args, **kwargs)
+        if self.keep is not None and _KEEPER is not None:
+            return _KEEPER.call(self, args, kwargs)
         return self._tuned(*args, **kwargs)
 
     def lower(self, *args, **kwargs):
@@ -92,10 +136,10 @@ class _RolloutJit:
         return n if self._tuned is self._plain else n + self._tuned._cache_size()
 
 
-def jit_rollout(fun=None, /, **kwargs):
+def jit_rollout(fun=None, /, *, keep=None, **kwargs):
     """``jax.jit`` with :data:`ROLLOUT_OPTIONS` at the top level (usable as
     ``@jit_rollout`` or ``partial(jit_rollout, static_argnames=...)``); see
-    :class:`_RolloutJit`."""
+    :class:`_RolloutJit`. ``keep``: the program's name for a keeper (module docstring)."""
     if fun is None:
-        return functools.partial(jit_rollout, **kwargs)
-    return _RolloutJit(fun, kwargs)
+        return functools.partial(jit_rollout, keep=keep, **kwargs)
+    return _RolloutJit(fun, kwargs, keep)

@@ -1,12 +1,17 @@
 """Traced rollout programs kept on disk (jaxcable.runs.programs): a batch through the store
 equals simulate_batch bitwise, whether its program was exported by this process or loaded
 from the folder, or loaded ahead from a run's hint; the key changes with everything a trace
-depends on; a damaged file is exported again, a damaged or stale hint is ignored."""
+depends on; a damaged file is exported again, a damaged or stale hint is ignored. The
+programs kept through jaxcable.xla's keeper (accel_limits, the tuner's derivative) are the
+plain call bitwise, named by what their closures capture, and kept only while a keeper is
+installed (the command line's command)."""
 
 import dataclasses
 import json
 import shutil
+from functools import partial
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -143,3 +148,123 @@ def test_the_store_follows_the_compilation_cache(tmp_path):
         assert programs.store_for_cache() is store
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+
+
+# Programs kept through the keeper of jaxcable.xla (jit_rollout(..., keep=NAME)): the public
+# accel_limits and the tuner's derivative.
+
+
+def _limits_args(n=64, seed=0):
+    rng = np.random.default_rng(seed)
+    r = np.stack([rng.uniform(0.2, 2.2, n), rng.uniform(0.2, 1.4, n), rng.uniform(0.1, 0.9, n)], 1)
+    d = rng.normal(size=(n, 3))
+    v = rng.normal(size=(n, 3)) * 0.5
+    return r, d, v
+
+
+def _limits_equal(a, b):
+    for name in ("a_min", "a_max", "feasible"):
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True), name
+
+
+def test_kept_limits_programs_are_the_plain_call_bitwise(tmp_path):
+    from jaxcable import xla
+
+    robot = jc.paper_robot()
+    r, d, v = _limits_args()
+    ref = jc.accel_limits(robot, r, d, v, broken=2)
+    assert 0 < int(np.sum(ref.feasible)) < len(r)  # feasible and infeasible (NaN) rows
+    ref_iter = jc.accel_limits(robot, r, d, v, broken=2, method="iterative")
+    first = ProgramStore(tmp_path)
+    with xla.keeping_programs(first):
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=2), ref)
+        assert (first.exported, first.loaded) == (1, 0)
+        assert len(list(tmp_path.glob("*.bin"))) == 1
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=2), ref)  # kept in memory
+        # Another cable is data (the same program); another method a static argument (another).
+        jc.accel_limits(robot, r, d, v, broken=1)
+        assert first.exported == 1
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=2, method="iterative"), ref_iter)
+        assert first.exported == 2
+        # Inside a transform the call is the plain one (a kept program has no derivative).
+        grad = jax.grad(lambda x: jnp.sum(jc.accel_limits(robot, x, d, v, broken=2).a_max))
+        kept_grad = grad(jnp.asarray(r))
+        assert first.exported == 2
+    assert xla._KEEPER is None  # restored on the way out
+    assert np.array_equal(np.asarray(kept_grad), np.asarray(grad(jnp.asarray(r))), equal_nan=True)
+    # Another process (a new store on the folder) loads them instead of tracing.
+    second = ProgramStore(tmp_path)
+    with xla.keeping_programs(second):
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=2), ref)
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=2, method="iterative"), ref_iter)
+    assert (second.exported, second.loaded) == (0, 2)
+    # Without a keeper nothing goes through a store.
+    jc.accel_limits(robot, r, d, v, broken=2)
+    assert (second.exported, second.loaded) == (0, 2)
+
+
+class _Unregistered(NamedTuple):  # an output type the exported form cannot name
+    x: jax.Array
+
+
+def test_a_program_that_cannot_be_kept_runs_as_the_plain_call(tmp_path):
+    from jaxcable import xla
+
+    calls = []
+
+    @partial(xla.jit_rollout, keep=("test.unregistered",), static_argnames=("scale",))
+    def f(x, *, scale):
+        calls.append(1)  # once per trace
+        return _Unregistered(x * scale)
+
+    store = ProgramStore(tmp_path)
+    with xla.keeping_programs(store):
+        out = f(jnp.arange(3.0), scale=2.0)
+        assert np.array_equal(np.asarray(out.x), [0.0, 2.0, 4.0])
+        assert f(jnp.arange(3.0), scale=2.0).x.shape == (3,)
+    assert (store.exported, store.loaded) == (0, 0)
+    assert not list(tmp_path.glob("*.bin"))
+    # A static argument's value is part of the key; a positional string is not an array (no
+    # key: the plain call).
+    args = (jnp.arange(3.0),)
+    assert store.key_of(f, args, {"scale": 2.0})[0] != store.key_of(f, args, {"scale": 3.0})[0]
+    assert store.key_of(f, ("text",), {"scale": 2.0}) is None
+    with pytest.raises(TypeError, match="static arguments by name"):
+        xla.jit_rollout(lambda x: x, keep=("n",), static_argnums=0)
+
+
+def test_the_tuners_kept_derivative_is_named_by_what_its_closure_captures(batch):
+    from jaxcable.design import tune
+    from jaxcable.design.objectives import DEFAULT_WEIGHTS
+
+    robot, cases, settings = batch
+    args = (robot, settings, cases)
+
+    def key(*closure):
+        return ProgramStore.key_of(tune._terms_jacobian(*closure), args, {})[0]
+
+    base = key("cost", 1.0, DEFAULT_WEIGHTS)
+    assert key("cost", 1.0, DEFAULT_WEIGHTS) == base
+    assert key("clean", 1.0, DEFAULT_WEIGHTS) != base
+    assert key("cost", 0.5, DEFAULT_WEIGHTS) != base
+    heavier = dataclasses.replace(DEFAULT_WEIGHTS, tracking=DEFAULT_WEIGHTS.tracking * 2)
+    assert key("cost", 1.0, heavier) != base
+
+
+def test_the_command_line_keeps_programs_for_its_command_only(monkeypatch, capsys):
+    from jaxcable import cli, xla
+
+    seen = []
+    real = ProgramStore.call
+
+    def counted(self, program, args, kwargs):
+        seen.append(program.keep)
+        return real(self, program, args, kwargs)
+
+    monkeypatch.setattr(ProgramStore, "call", counted)
+    assert jax.config.jax_compilation_cache_dir  # (tests/conftest.py)
+    assert cli.main(["limits", "--points", "3"]) == 0
+    assert ("limits.accel_limits",) in seen
+    assert xla._KEEPER is None
+    assert "actuator (exact)" in capsys.readouterr().out

@@ -258,7 +258,9 @@ def _terms_jacobian(kind: str, temperature: float, weights: CostWeights):
         q = _terms(kind, temperature, weights, summary)
         return q, q
 
-    @jit_rollout
+    # Kept traced in the command line's runs (jaxcable.xla; ~24 s of tracing per process at
+    # the shipped tuning's size): the name holds what the closure captures.
+    @functools.partial(jit_rollout, keep=("design.terms_jacobian", kind, temperature, weights))
     def core(robot, settings, cases):
         shift = jnp.zeros(3, cases.sp.dtype)
         return jax.jacfwd(per_state, argnums=3, has_aux=True)(robot, settings, cases, shift)

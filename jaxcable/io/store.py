@@ -56,6 +56,7 @@ __all__ = [
     "OpenedStore",
     "prepare_store",
     "write_chunk",
+    "ChunkWriter",
     "chunk_coords",
     "chunks_done",
     "finish_store",
@@ -539,49 +540,79 @@ def write_chunk(path: str | Path, layout: ResultLayout, k: int, region, values: 
     the coordinates it writes, :func:`chunk_coords`) into the store at ``path``, then record it
     done. Any process may call it for its own chunks (each chunk is its own Zarr chunk in every
     variable, coordinate written and the resume record, so writers never share a file).
-    Coordinates the store holds whole (stores of 0.3) are not written again."""
-    import zarr
+    Coordinates the store holds whole (stores of 0.3) are not written again. A process that
+    writes many chunks keeps one :class:`ChunkWriter` instead (the same writes)."""
+    ChunkWriter(path, layout).write(k, region, values)
 
-    group = zarr.open_group(str(path), mode="r+")
-    own = set(chunk_coords(layout, k)) & _coords_per_chunk(group)
-    at = dict(zip(layout.dims, region, strict=True))
-    writes = []
-    for name, value in values.items():
-        if name in layout.variables:
-            writes.append((name, region, value))
-        elif name in own:
-            writes.append(
-                (name, tuple(at.get(d, slice(None)) for d in layout.coords[name][0]), value)
+
+class ChunkWriter:
+    r""":func:`write_chunk` for many chunks of the store at ``path``, with its arrays opened
+    once, at the first write: opening a study chunk's ~80 arrays (reading each one's metadata)
+    was a third of the time of every chunk's write."""
+
+    def __init__(self, path: str | Path, layout: ResultLayout):
+        self.path, self.layout = Path(path), layout
+        self._arrays = None  # variable or coordinate -> its zarr AsyncArray (for writing)
+        self._per_chunk = frozenset()  # the coordinates the chunks write (_coords_per_chunk)
+
+    def write(self, k: int, region, values: dict) -> None:
+        """Write chunk ``k`` (as :func:`write_chunk`), then record it done."""
+        layout = self.layout
+        own = set(chunk_coords(layout, k))
+        at = dict(zip(layout.dims, region, strict=True))
+        writes = []
+        for name, value in values.items():
+            if name in layout.variables:
+                writes.append((name, region, value))
+            elif name in layout.coords:
+                if name in own:  # (checked against the store's own list at the first write)
+                    sel = tuple(at.get(d, slice(None)) for d in layout.coords[name][0])
+                    writes.append((name, sel, value))
+            else:
+                raise StoreError(f"{self.path}: chunk {k} gives {name!r}, not part of this result")
+        self._write_all(writes)
+        # Only after the data is on disk.
+        self._write_all([(f"{PROGRESS_GROUP}/chunk_done", (slice(k, k + 1),), np.ones(1, bool))])
+
+    def _write_all(self, writes) -> None:
+        r"""Every ``(array name, selection, value)`` of ``writes`` at once, through zarr's
+        asynchronous API (the chunks written concurrently; a study chunk's ~80 variables one
+        after the other took ~0.16 s). Returns when every write has ended; then the first
+        failure, if any, is raised."""
+        import asyncio
+
+        from zarr.core.sync import sync
+
+        async def run():
+            if self._arrays is None:
+                await self._open()
+            writes_ = [w for w in writes if w[0] in self._arrays]
+            # Every write is waited for before a failure is raised (none is left running).
+            done = await asyncio.gather(
+                *(self._arrays[name].setitem(sel, value) for name, sel, value in writes_),
+                return_exceptions=True,
             )
-        elif name not in layout.coords:
-            raise StoreError(f"{path}: chunk {k} gives {name!r}, not part of this result")
-    _write_all(path, writes)
-    _writing(group[PROGRESS_GROUP]["chunk_done"])[k] = True  # only after the data is on disk
+            failed = [d for d in done if isinstance(d, BaseException)]
+            if failed:
+                raise failed[0]
 
+        sync(run())
 
-def _write_all(path: str | Path, writes) -> None:
-    r"""Every ``(array name, selection, value)`` of ``writes`` into the store at ``path`` at
-    once, through zarr's asynchronous API (each array's metadata read and its chunk written
-    concurrently; a study chunk's ~80 variables one after the other took ~0.16 s). Returns
-    when every write has ended; then the first failure, if any, is raised."""
-    import asyncio
+    async def _open(self) -> None:
+        import asyncio
 
-    from zarr.api import asynchronous as zarr_async
-    from zarr.core.sync import sync
+        from zarr.api import asynchronous as zarr_async
 
-    async def run():
-        group = await zarr_async.open_group(store=str(path), mode="r+")
-
-        async def one(name, selection, value):
-            await _writing(await group.getitem(name)).setitem(selection, value)
-
-        # Every write is waited for before a failure is raised (none is left running).
-        done = await asyncio.gather(*(one(*w) for w in writes), return_exceptions=True)
-        failed = [d for d in done if isinstance(d, BaseException)]
-        if failed:
-            raise failed[0]
-
-    sync(run())
+        group = await zarr_async.open_group(store=str(self.path), mode="r+")
+        progress = await group.getitem(PROGRESS_GROUP)
+        self._per_chunk = frozenset(progress.attrs.get("coords_per_chunk", ()))
+        names = [*self.layout.variables, *(c for c in self.layout.coords if c in self._per_chunk)]
+        arrays = await asyncio.gather(*(group.getitem(n) for n in names))
+        done = await progress.getitem("chunk_done")
+        self._arrays = {
+            **{n: _writing(a) for n, a in zip(names, arrays, strict=True)},
+            f"{PROGRESS_GROUP}/chunk_done": _writing(done),
+        }
 
 
 def chunks_done(path: str | Path) -> np.ndarray:

@@ -93,6 +93,7 @@ def limits_kernel(
 
 @partial(
     jit_rollout,
+    keep=("limits.accel_limits",),  # kept traced in the command line's runs (jaxcable.xla)
     static_argnames=(
         "batch",
         "dtype",

@@ -35,6 +35,7 @@ from pathlib import Path
 from jaxcable.chunks import ResultLayout
 from jaxcable.errors import InputError
 from jaxcable.io.store import (
+    ChunkWriter,
     StoreReport,
     check_output,
     finish_store,
@@ -235,8 +236,9 @@ def run_chunks(
             elif dask is not None or client is not None:
                 computed = _run_dask(source, path, layout, todo, meter, dask, client)
             else:
+                writer = ChunkWriter(path, layout)  # the store's arrays opened once
                 for k, region, values in source.iter_chunks(layout, todo):
-                    write_chunk(path, layout, k, region, values)
+                    writer.write(k, region, values)
                     computed += 1
                     meter.update(plan.items(k))
         finally:

@@ -41,7 +41,9 @@ from importlib import metadata
 from pathlib import Path
 
 import jax
+from jax import export
 
+from jaxcable.limits import Limits
 from jaxcable.recovery.metrics import Summary
 from jaxcable.recovery.rollout import batch_program, batch_rows
 from jaxcable.xla import ROLLOUT_OPTIONS, traced
@@ -50,6 +52,10 @@ __all__ = ["FOLDER", "ProgramStore", "store_for_cache"]
 
 #: The store's folder inside the compilation cache folder.
 FOLDER = "jaxcable-programs"
+
+# The output types of the kept programs, for their exported form (a program whose output
+# tree holds another type is not kept: it runs as the plain call).
+export.register_namedtuple_serialization(Limits, serialized_name="jaxcable.limits.Limits")
 
 #: JAX settings that change what a trace gives (part of a program's key).
 _TRACE_SETTINGS = (
@@ -78,9 +84,10 @@ def _version(name: str) -> str:
         return "?"
 
 
-def program_key(leaves, tree, devices) -> str:
+def program_key(leaves, tree, devices, name=None) -> str:
     """The key of the program of a batch: its arguments' ``leaves`` and ``tree``, on
-    ``devices`` (see the module docstring)."""
+    ``devices`` (see the module docstring); ``name``: what else its trace depends on (a kept
+    program's name and static arguments, :meth:`ProgramStore.call`)."""
     avals = []
     for x in leaves:
         aval = jax.typeof(x)
@@ -95,6 +102,8 @@ def program_key(leaves, tree, devices) -> str:
         "devices": [[d.platform, d.device_kind, d.id] for d in devices],
         "settings": [str(getattr(jax.config, name, None)) for name in _TRACE_SETTINGS],
     }
+    if name is not None:  # (absent for the batch rollouts: their keys are as before)
+        parts["name"] = name
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:40]
 
 
@@ -157,6 +166,44 @@ class ProgramStore:
         out = fun(*args) if call is False else Summary(*call(leaves))
         return batch_rows(out, n)
 
+    def call(self, program, args, kwargs):
+        r"""``program.tuned(*args, **kwargs)`` through its kept program (the keeper of
+        :func:`jaxcable.xla.keeping_programs`, for the programs made with
+        ``jit_rollout(..., keep=NAME)``): the key holds ``NAME``, the static arguments (by
+        their ``repr``), the other arguments' tree, shapes and dtypes, and their device. A
+        call whose arguments are not all arrays and numbers, or whose program cannot be
+        exported, runs as the plain call."""
+        found = self.key_of(program, args, kwargs)
+        if found is None:  # a leaf that is not an array (a string, an object)
+            return program.tuned(*args, **kwargs)
+        key, leaves, tree, static, devs = found
+        call = self._calls.get(key)
+        if call is None:
+
+            def flat(*xs):
+                a, kw = jax.tree_util.tree_unflatten(tree, xs)
+                return program.fun(*a, **kw, **static)
+
+            call = self._program(key, flat, leaves, None, devs)
+            self._calls[key] = call
+        return program.tuned(*args, **kwargs) if call is False else call(leaves)
+
+    @staticmethod
+    def key_of(program, args, kwargs):
+        r"""``(key, leaves, tree, static, devices)`` of a call of the kept ``program``
+        (:meth:`call`), or None where an argument is not an array or a number. Nothing is
+        traced."""
+        static = {k: kwargs[k] for k in program.static_argnames if k in kwargs}
+        dynamic = {k: v for k, v in kwargs.items() if k not in static}
+        leaves, tree = jax.tree_util.tree_flatten((args, dynamic))
+        try:
+            devs = [_device(leaves)]
+            name = [list(program.keep), sorted((k, repr(v)) for k, v in static.items())]
+            key = program_key(leaves, tree, devs, name=json.loads(json.dumps(name, default=repr)))
+        except (TypeError, ValueError):
+            return None
+        return key, leaves, tree, static, devs
+
     def _record(self, key, devices) -> None:
         """Record ``key`` as the program of the run :meth:`expect` named (once)."""
         hint, self._hint = self._hint, None
@@ -171,8 +218,6 @@ class ProgramStore:
         _write(hint, json.dumps(record).encode())
 
     def _program(self, key, fun, leaves, tree, devices):
-        from jax import export
-
         path = self.folder / f"{key}.bin"
         exp = None
         try:
@@ -184,10 +229,15 @@ class ProgramStore:
             exp = None
         if exp is None:
             try:
-                exp = _export(fun, leaves, tree)
+                exp = (
+                    export.export(jax.jit(fun))(*leaves)
+                    if tree is None  # a kept program's flat function (call)
+                    else _export(fun, leaves, tree)
+                )
+                data = exp.serialize()  # (an output tree JAX cannot serialize fails here)
             except Exception:  # noqa: BLE001 - an unexportable program runs as before
                 return False
-            _write(path, exp.serialize())
+            _write(path, data)
             self.exported += 1
         return _compiled(exp, devices)
 
@@ -207,8 +257,6 @@ def _result(future: Future):
 def _load_ahead(path: Path, devices, x64: bool):
     """The compiled call of the program kept at ``path`` (the body of :meth:`expect`'s
     thread; JAX's settings are per thread, so the run's ``jax_enable_x64`` is set here)."""
-    from jax import export
-
     with jax.enable_x64(x64):
         return _compiled(export.deserialize(bytearray(path.read_bytes())), devices)
 
@@ -249,7 +297,6 @@ def _device(leaves):
 def _export(fun, leaves, tree):
     """``fun`` as an exported program of the flat ``leaves`` (sharded as ``fun.mesh`` shards
     the batch: the cases' leaves along their first axis, the rest replicated)."""
-    from jax import export
     from jax.sharding import NamedSharding
     from jax.sharding import PartitionSpec as P
 
