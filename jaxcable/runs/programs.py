@@ -27,6 +27,14 @@ last run of that name used first. A hint is only a guess: the batch's own key de
 program loaded ahead for another key is not used (a stale hint costs a background core's
 time, nothing else). Every program is compiled ahead of its first call (``jit(...).lower(...)
 .compile()``), loaded ahead or not, so both paths run the same executable.
+
+The store is also the keeper of :mod:`jaxcable.xla` (:meth:`ProgramStore.call`): installed with
+``jaxcable.xla.keeping_programs(store)`` (the command line does, for its command), the
+top-level calls of the programs made with ``jit_rollout(..., keep=NAME)`` (the public
+``accel_limits``, the tuner's safe-pose derivative) run through programs kept the same way,
+keyed also by ``NAME`` and the static arguments. Measured (2026-12-24, this project's 2-core
+machine): a warm ``jaxcable tune`` of 64 training states 23-29 s against 46-50 s (the
+derivative's ~24 s trace); the small study's workspace test ~0.4 s against ~1.3 s.
 """
 
 from __future__ import annotations
