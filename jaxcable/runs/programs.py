@@ -289,7 +289,7 @@ def _compiled(exp, devices):
     compiled = run.lower(*specs).compile()
 
     def call(xs):
-        return compiled(*(jax.device_put(x, s) for x, s in zip(xs, shardings, strict=True)))
+        return compiled(*jax.device_put(list(xs), list(shardings)))  # one batched transfer
 
     return call
 
