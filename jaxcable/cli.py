@@ -498,10 +498,10 @@ def _configure(args: argparse.Namespace) -> None:
 
 def _keeping_programs():
     r"""The command's traced programs kept beside the compilation cache (none without one):
-    the acceleration limits' programs (a study's workspace test, the limits table) and the
-    tuner's derivative are loaded, not traced, by a later run (:mod:`jaxcable.xla`,
-    :mod:`jaxcable.runs.programs`). For the command's duration only (an in-process
-    :func:`main` leaves the library as it was)."""
+    the acceleration limits' programs (a study's workspace test, the limits table), the
+    tuner's derivative and the batch rollouts (the tuner's screens and verdicts) are loaded,
+    not traced, by a later run (:mod:`jaxcable.xla`, :mod:`jaxcable.runs.programs`). For the
+    command's duration only (an in-process :func:`main` leaves the library as it was)."""
     import jax
 
     if not jax.config.jax_compilation_cache_dir:

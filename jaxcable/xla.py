@@ -83,14 +83,22 @@ def keeping_programs(keeper):
     r"""Within the block, top-level calls of the programs made with ``jit_rollout(...,
     keep=NAME)`` go through ``keeper`` (None: none do), an object with ``call(program, args,
     kwargs)`` that returns what ``program.tuned(*args, **kwargs)`` returns (see the module
-    docstring; :class:`jaxcable.runs.programs.ProgramStore` is one). The keeper of the block
-    before is restored on the way out."""
+    docstring; :class:`jaxcable.runs.programs.ProgramStore` is one), and top-level batch
+    rollouts through its ``simulate_batch``, if it has one (:func:`current_keeper`). The
+    keeper of the block before is restored on the way out."""
     global _KEEPER
     before, _KEEPER = _KEEPER, keeper
     try:
         yield keeper
     finally:
         _KEEPER = before
+
+
+def current_keeper():
+    """The keeper installed by :func:`keeping_programs` (None outside one): the batch rollout
+    (:func:`jaxcable.recovery.rollout.simulate_batch`) runs through its ``simulate_batch``
+    where it has one."""
+    return _KEEPER
 
 
 class _RolloutJit:

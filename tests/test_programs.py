@@ -91,6 +91,19 @@ def test_stored_programs_give_simulate_batch_bitwise(batch, tmp_path):
     assert files[0].stat().st_size > 100
 
 
+def test_a_batch_rollout_runs_through_the_installed_keeper(batch, tmp_path):
+    from jaxcable import xla
+
+    ref = jc.simulate_batch(*batch)
+    store = ProgramStore(tmp_path)
+    with xla.keeping_programs(store):
+        out = jc.simulate_batch(*batch)  # the library's entry, as the tuner's verdicts call it
+    assert (store.exported, store.loaded) == (1, 0)
+    _equal(out, ref)
+    jc.simulate_batch(*batch)  # no keeper: the plain program
+    assert (store.exported, store.loaded) == (1, 0)
+
+
 def _device_id(batch):
     return next(iter(batch[1].r_fail.devices())).id
 

@@ -125,7 +125,7 @@ from jaxcable.recovery.types import (
     Settings,
     Trajectory,
 )
-from jaxcable.xla import jit_rollout
+from jaxcable.xla import current_keeper, jit_rollout, traced
 
 __all__ = [
     "rollout",
@@ -1052,7 +1052,15 @@ def simulate_batch(
     r"""The summaries of a batch of failure cases (leading axis ``B``), without time series:
     :func:`rollout` sharded over ``devices`` (default: all local devices; each device rolls out
     its own slice of the batch, with no communication). Returns a
-    :class:`~jaxcable.recovery.types.Summary` with leading axis ``B``."""
+    :class:`~jaxcable.recovery.types.Summary` with leading axis ``B``.
+
+    While a keeper of traced programs is installed (:func:`jaxcable.xla.keeping_programs`:
+    the command line's commands), a top-level batch runs through the keeper's
+    ``simulate_batch`` (:class:`jaxcable.runs.programs.ProgramStore`: the program kept on
+    disk, bitwise the same summaries), so that a later process does not trace it again."""
+    keeper = current_keeper()
+    if getattr(keeper, "simulate_batch", None) is not None and not traced(robot, cases, settings):
+        return keeper.simulate_batch(robot, cases, settings, devices=devices)
     fun, args, n = batch_program(robot, cases, settings, devices=devices)
     return batch_rows(fun(*args), n)
 
