@@ -33,8 +33,9 @@ The store is also the keeper of :mod:`jaxcable.xla` (:meth:`ProgramStore.call`):
 top-level calls of the programs made with ``jit_rollout(..., keep=NAME)`` (the public
 ``accel_limits``, the tuner's safe-pose derivative) run through programs kept the same way,
 keyed also by ``NAME`` and the static arguments. Measured (2026-12-24, this project's 2-core
-machine): a warm ``jaxcable tune`` of 64 training states 23-29 s against 46-50 s (the
-derivative's ~24 s trace); the small study's workspace test ~0.4 s against ~1.3 s.
+machine): a warm ``jaxcable tune`` of 64 training states 21-25 s against 51-53 s (the
+derivative's ~24 s trace, the verdicts' batch rollouts through :meth:`simulate_batch`); the
+small study's workspace test ~0.4 s against ~1.3 s.
 """
 
 from __future__ import annotations
