@@ -502,14 +502,10 @@ def _keeping_programs():
     tuner's derivative and the batch rollouts (the tuner's screens and verdicts) are loaded,
     not traced, by a later run (:mod:`jaxcable.xla`, :mod:`jaxcable.runs.programs`). For the
     command's duration only (an in-process :func:`main` leaves the library as it was)."""
-    import jax
-
-    if not jax.config.jax_compilation_cache_dir:
-        return contextlib.nullcontext()
     from jaxcable.runs.programs import store_for_cache
     from jaxcable.xla import keeping_programs
 
-    return keeping_programs(store_for_cache())
+    return keeping_programs(store_for_cache())  # (None without a cache: no keeper)
 
 
 def _progress(args) -> bool:

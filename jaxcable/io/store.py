@@ -552,51 +552,46 @@ class ChunkWriter:
 
     def __init__(self, path: str | Path, layout: ResultLayout):
         self.path, self.layout = Path(path), layout
-        self._arrays = None  # variable or coordinate -> its zarr AsyncArray (for writing)
-        self._per_chunk = frozenset()  # the coordinates the chunks write (_coords_per_chunk)
+        self._arrays = None  # variable, coordinate written per chunk -> its zarr AsyncArray
+        self._per_chunk = frozenset()  # those coordinates (_coords_per_chunk)
 
     def write(self, k: int, region, values: dict) -> None:
         """Write chunk ``k`` (as :func:`write_chunk`), then record it done."""
+        from zarr.core.sync import sync
+
+        if self._arrays is None:
+            sync(self._open())
         layout = self.layout
-        own = set(chunk_coords(layout, k))
+        own = set(chunk_coords(layout, k)) & self._per_chunk
         at = dict(zip(layout.dims, region, strict=True))
         writes = []
         for name, value in values.items():
             if name in layout.variables:
                 writes.append((name, region, value))
-            elif name in layout.coords:
-                if name in own:  # (checked against the store's own list at the first write)
-                    sel = tuple(at.get(d, slice(None)) for d in layout.coords[name][0])
-                    writes.append((name, sel, value))
-            else:
+            elif name in own:
+                sel = tuple(at.get(d, slice(None)) for d in layout.coords[name][0])
+                writes.append((name, sel, value))
+            elif name not in layout.coords:
                 raise StoreError(f"{self.path}: chunk {k} gives {name!r}, not part of this result")
-        self._write_all(writes)
+        sync(self._write_all(writes))
         # Only after the data is on disk.
-        self._write_all([(f"{PROGRESS_GROUP}/chunk_done", (slice(k, k + 1),), np.ones(1, bool))])
+        sync(self._write_all([(_DONE, (slice(k, k + 1),), np.ones(1, bool))]))
 
-    def _write_all(self, writes) -> None:
+    async def _write_all(self, writes) -> None:
         r"""Every ``(array name, selection, value)`` of ``writes`` at once, through zarr's
         asynchronous API (the chunks written concurrently; a study chunk's ~80 variables one
         after the other took ~0.16 s). Returns when every write has ended; then the first
         failure, if any, is raised."""
         import asyncio
 
-        from zarr.core.sync import sync
-
-        async def run():
-            if self._arrays is None:
-                await self._open()
-            writes_ = [w for w in writes if w[0] in self._arrays]
-            # Every write is waited for before a failure is raised (none is left running).
-            done = await asyncio.gather(
-                *(self._arrays[name].setitem(sel, value) for name, sel, value in writes_),
-                return_exceptions=True,
-            )
-            failed = [d for d in done if isinstance(d, BaseException)]
-            if failed:
-                raise failed[0]
-
-        sync(run())
+        # Every write is waited for before a failure is raised (none is left running).
+        done = await asyncio.gather(
+            *(self._arrays[name].setitem(sel, value) for name, sel, value in writes),
+            return_exceptions=True,
+        )
+        failed = [d for d in done if isinstance(d, BaseException)]
+        if failed:
+            raise failed[0]
 
     async def _open(self) -> None:
         import asyncio
@@ -611,8 +606,12 @@ class ChunkWriter:
         done = await progress.getitem("chunk_done")
         self._arrays = {
             **{n: _writing(a) for n, a in zip(names, arrays, strict=True)},
-            f"{PROGRESS_GROUP}/chunk_done": _writing(done),
+            _DONE: _writing(done),
         }
+
+
+#: The resume record's key among a :class:`ChunkWriter`'s arrays.
+_DONE = f"{PROGRESS_GROUP}/chunk_done"
 
 
 def chunks_done(path: str | Path) -> np.ndarray:

@@ -169,7 +169,7 @@ class ProgramStore:
                 self.loaded += call is not None
                 self.ahead += call is not None
             if call is None:
-                call = self._program(key, fun, leaves, tree, devs)
+                call = self._program(key, lambda: _export(fun, leaves, tree), devs)
             self._calls[key] = call
             self._record(key, devs)
         out = fun(*args) if call is False else Summary(*call(leaves))
@@ -193,7 +193,7 @@ class ProgramStore:
                 a, kw = jax.tree_util.tree_unflatten(tree, xs)
                 return program.fun(*a, **kw, **static)
 
-            call = self._program(key, flat, leaves, None, devs)
+            call = self._program(key, lambda: export.export(jax.jit(flat))(*leaves), devs)
             self._calls[key] = call
         return program.tuned(*args, **kwargs) if call is False else call(leaves)
 
@@ -226,7 +226,9 @@ class ProgramStore:
             pass
         _write(hint, json.dumps(record).encode())
 
-    def _program(self, key, fun, leaves, tree, devices):
+    def _program(self, key, exported, devices):
+        """The compiled call of the program ``key``: read from the folder, or ``exported()``
+        (the traced program) written there; False where it cannot be exported."""
         path = self.folder / f"{key}.bin"
         exp = None
         try:
@@ -238,11 +240,7 @@ class ProgramStore:
             exp = None
         if exp is None:
             try:
-                exp = (
-                    export.export(jax.jit(fun))(*leaves)
-                    if tree is None  # a kept program's flat function (call)
-                    else _export(fun, leaves, tree)
-                )
+                exp = exported()
                 data = exp.serialize()  # (an output tree JAX cannot serialize fails here)
             except Exception:  # noqa: BLE001 - an unexportable program runs as before
                 return False
