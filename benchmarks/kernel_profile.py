@@ -38,15 +38,16 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-STAGES = (
-    "sense",
-    "plan_events",
-    "transition",
-    "connecting_path",
-    "command",
-    "plant_substeps",
-    "update_metrics",
-)
+
+
+def stages() -> tuple[str, ...]:
+    """The rollout's stages: the named scopes of ``rollout._step``, in order."""
+    import inspect
+
+    from jaxcable.recovery import rollout
+
+    return tuple(re.findall(r'named_scope\("(\w+)"\)', inspect.getsource(rollout._step)))
+
 
 _CHILD = r"""
 import os, sys, time
@@ -206,6 +207,7 @@ def main() -> None:
         scopes = _scopes(hlo_file.read_text())
         if args.keep:
             shutil.copytree(dump, args.keep, dirs_exist_ok=True)
+    names = stages()
     starts = [s[0] for s in spans]
     where, kernels = collections.Counter(), collections.Counter()
     for line in samples:
@@ -221,15 +223,15 @@ def main() -> None:
             dso = p[1].strip().strip("()").split("/")[-1] if len(p) > 1 else "?"
             where[re.sub(r"^perf-\d+\.map$", "generated code, not matched", dso)] += 1
     total = sum(where.values())
-    stages = collections.Counter()
+    by_stage = collections.Counter()
     for k, n in kernels.items():
         parts = scopes.get(k, "").split("/")
-        stages[next((s for s in parts if s in STAGES), "other")] += n
+        by_stage[next((s for s in parts if s in names), "other")] += n
     top = [
         (
             k,
             n,
-            next((s for s in scopes.get(k, "").split("/") if s in STAGES), "other"),
+            next((s for s in scopes.get(k, "").split("/") if s in names), "other"),
             scopes.get(k, "?").split("/")[-1],
         )
         for k, n in kernels.most_common(args.top)
@@ -242,7 +244,7 @@ def main() -> None:
     for k, n in where.most_common(8):
         print(f"  {100 * n / total:5.1f} %  {k}")
     print("\nby rollout stage (generated kernels):")
-    for k, n in stages.most_common():
+    for k, n in by_stage.most_common():
         print(f"  {100 * n / total:5.1f} %  {k}")
     print("\ntop kernels:")
     for k, n, stage, op in top:
@@ -255,7 +257,7 @@ def main() -> None:
                     "batch_s": float(once),
                     "samples": total,
                     "where": {k: n / total for k, n in where.items()},
-                    "stages": {k: n / total for k, n in stages.items()},
+                    "stages": {k: n / total for k, n in by_stage.items()},
                     "top": [
                         {"kernel": k, "share": n / total, "stage": s, "op": o} for k, n, s, o in top
                     ],
