@@ -142,6 +142,8 @@ def kernel_map(dump: Path, memdir: Path, module: str) -> tuple[list, int]:
                     start = hits[0][0] + hits[0][1] - at
                     break
             if start is not None:
+                # (A function's offset is within its section: XLA's objects have one code
+                # section, the one matched here.)
                 syms = _symbols(obj) or [(0, size, obj.stem)]
                 spans += [(start + o, start + o + max(n, 1), name) for o, n, name in syms]
                 break
@@ -223,17 +225,15 @@ def main() -> None:
             dso = p[1].strip().strip("()").split("/")[-1] if len(p) > 1 else "?"
             where[re.sub(r"^perf-\d+\.map$", "generated code, not matched", dso)] += 1
     total = sum(where.values())
+
+    def stage_of(kernel: str) -> str:
+        return next((s for s in scopes.get(kernel, "").split("/") if s in names), "other")
+
     by_stage = collections.Counter()
     for k, n in kernels.items():
-        parts = scopes.get(k, "").split("/")
-        by_stage[next((s for s in parts if s in names), "other")] += n
+        by_stage[stage_of(k)] += n
     top = [
-        (
-            k,
-            n,
-            next((s for s in scopes.get(k, "").split("/") if s in names), "other"),
-            scopes.get(k, "?").split("/")[-1],
-        )
+        (k, n, stage_of(k), scopes.get(k, "?").split("/")[-1])
         for k, n in kernels.most_common(args.top)
     ]
     print(
