@@ -18,6 +18,7 @@ __all__ = [
     "Axis",
     "Plan",
     "plan_chunks",
+    "work_units",
     "Variable",
     "ResultLayout",
     "encode_attrs",
@@ -77,6 +78,26 @@ def plan_chunks(shape: tuple[int, ...], n_outer: int, chunk_items: int) -> Plan:
             chunk += list(inner_dims[k + 1 :])
             break
     return Plan(shape=tuple(shape), chunk=tuple(chunk))
+
+
+def work_units(plan: Plan, todo, per_unit: int) -> list[list[int]]:
+    r"""The chunks ``todo`` (in their order) as units of work of at most ``per_unit`` chunks
+    each, the chunks of a unit in one row of the plan (the same index on every dimension but
+    the last), so that a source may compute a unit as one batch (a failure study: one rollout
+    batch of ``per_unit`` chunks' states). Chunks stay the unit of storage and of resuming."""
+    if isinstance(per_unit, bool) or not isinstance(per_unit, int) or per_unit < 1:
+        raise InputError(
+            f"per_unit: expected a positive integer, got {per_unit!r}", field="per_unit"
+        )
+    row = plan.grid[-1]
+    units: list[list[int]] = []
+    for k in todo:
+        k = int(k)
+        if units and len(units[-1]) < per_unit and units[-1][0] // row == k // row:
+            units[-1].append(k)
+        else:
+            units.append([k])
+    return units
 
 
 # --------------------------------------------------------------------------- labelled results

@@ -28,7 +28,8 @@ compilation cache in ``$JAXCABLE_CACHE_DIR`` (default ``~/.cache/jaxcable/xla``;
 or ``JAXCABLE_NO_CACHE=1`` turn it off), beside which the traced programs are kept
 (:mod:`jaxcable.runs.programs`); and on a CPU-only machine one JAX device per core
 (``XLA_FLAGS=--xla_force_host_platform_device_count``, unless set), so that batches shard over
-every core. User-facing cable numbers are 1-based as in the paper ("cable 3").
+every core; and glibc's allocator grows its heaps in 64 MiB steps (:func:`_tune_malloc`: XLA
+loads a cached program faster). User-facing cable numbers are 1-based as in the paper ("cable 3").
 """
 
 from __future__ import annotations
@@ -464,9 +465,37 @@ def cache_dir() -> Path | None:
     return Path(base) / "jaxcable" / "xla"
 
 
+#: glibc's ``M_TOP_PAD`` for the command line's process [bytes] (:func:`_tune_malloc`).
+MALLOC_TOP_PAD = 64 << 20
+
+
+def _tune_malloc() -> bool:
+    r"""Let glibc's ``malloc`` grow (and keep, when it trims) its heaps by
+    :data:`MALLOC_TOP_PAD` at a time instead of 128 KiB (``mallopt(M_TOP_PAD)``). XLA
+    rebuilding a kept program from the compilation cache makes millions of small
+    allocations; with the default pad a fifth of that time went to growing and trimming
+    heaps (``mprotect``, page faults; ``perf``). Measured on this project's 2-core machine:
+    the small study's rollout program loads in 1.28-1.33 s instead of 1.54 s, a warm small
+    study takes 0.2-0.3 s less. The process keeps up to that much freed memory (of pages it
+    used) per heap. Returns whether it was set (False off glibc: nothing changes)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt  # the C library the process runs with
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    m_top_pad = -2  # <malloc.h>
+    return mallopt(m_top_pad, MALLOC_TOP_PAD) == 1
+
+
 def _configure(args: argparse.Namespace) -> None:
     r"""Configure JAX for the command line (module docstring), before JAX starts if it has
-    not started yet (the host device count can only be set then)."""
+    not started yet (the host device count can only be set then); and the C library's
+    allocator (:func:`_tune_malloc`)."""
+    _tune_malloc()
     if "jax" not in sys.modules and not os.environ.get("JAX_PLATFORMS", "").startswith(
         ("gpu", "cuda")
     ):
@@ -686,20 +715,23 @@ def _survivability(out) -> None:
     print(f"{out}: by {what} (95 % Wilson intervals)\n{table}", end="")
 
 
-def _import_ahead(name: str) -> None:
-    r"""Import the module ``name`` in a background thread (a daemon: the command does not wait
-    for it), for a later step of the command: the import overlaps the waits of the work
-    before it (a program's load, the chunks' computation). Python's import lock makes the
-    step's own import wait for it, never import twice."""
+def _import_ahead(*names: str) -> None:
+    r"""Import the modules ``names``, in order, in a background thread (a daemon: the command
+    does not wait for it), for a later step of the command: the imports overlap the waits of
+    the work before it (a program's load, the chunks' computation). Python's import lock
+    makes the step's own import wait for it, never import twice; a module that is not
+    installed is skipped."""
     import importlib
     import threading
 
     def load():
-        with contextlib.suppress(Exception):  # a failing import fails again where it is used
-            importlib.import_module(name)
+        for name in names:
+            with contextlib.suppress(Exception):  # a failing import fails again where used
+                importlib.import_module(name)
 
-    if name not in sys.modules:
-        threading.Thread(target=load, name=f"jaxcable-import-{name}", daemon=True).start()
+    names = tuple(n for n in names if n not in sys.modules)
+    if names:
+        threading.Thread(target=load, name=f"jaxcable-import-{names[0]}", daemon=True).start()
 
 
 def _load_ahead(args: argparse.Namespace) -> None:
@@ -765,11 +797,14 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     _RESUME["hint"] = f"finished chunks are kept in {args.out}; run the same command to resume"
     table = shard is None and len(spec.states.cables) > 1
     if table:
-        _import_ahead("xarray")  # the survivability table's (0.4 s), while the chunks run
+        # The survivability table's (0.4 s; and Dask's, where installed, which xarray imports
+        # when it first opens a store: 0.15 s), while the chunks run.
+        _import_ahead("xarray", "dask")
     rep = run_study(
         spec,
         args.out,
         chunk_states=chunk,
+        batch_states=loaded.batch_states,
         overwrite=args.overwrite,
         progress=_progress(args),
         dask=dask,

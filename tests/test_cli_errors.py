@@ -375,6 +375,11 @@ CASES = {
         ["--chunk-states", "positive"],
         {},
     ),
+    "study: zero states per batch": (
+        ["study", STUDY, "--out", "s.zarr", "--set", "run.batch_states=0"],
+        ["--set run.batch_states", "integer >= 1"],
+        {},
+    ),
     "study: NaN safe pose": (
         ["study", STUDY, "--out", "s.zarr", "--set", "safe_pose.position=[nan, 0, 0]"],
         ["--set safe_pose.position", "finite"],
@@ -487,3 +492,14 @@ def test_bad_input_is_one_clear_line(results, name):
         assert fragment in lines[0], f"{fragment!r} not in: {lines[0]}"
     # Nothing computed, written, moved or deleted around it.
     assert after == before, sorted(set(after) ^ set(before))
+
+
+def test_the_command_line_sets_glibcs_malloc_top_pad():
+    """``M_TOP_PAD`` set where the C library is glibc (mallopt answers 1), nothing elsewhere."""
+    import platform
+    import sys
+
+    from jaxcable import cli
+
+    glibc = sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc"
+    assert cli._tune_malloc() is glibc

@@ -185,10 +185,12 @@ def test_simulate_and_study_interrupted(tmp_path):
             str(path),
             "--set",
             'planning.variants=["actuator"]',
+            "--set",
+            "run.batch_states=16",  # one chunk per batch: the run is interrupted between two
         ],
         lambda err, dt: _done(path) >= 1,
         # One JAX device, as tests/test_float32.py's float64 study of these states: the same
-        # compiled program (chunks of 16 states, the session's compilation cache serves it).
+        # compiled program (batches of 16 states, the session's compilation cache serves it).
         env=dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1"),
     )
     _check(rc, err, resumable=True)

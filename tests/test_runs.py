@@ -2,9 +2,10 @@
 worker processes, and as the shards of a job array; faults kill real processes (SIGKILL).
 
 A tiny study keeps it fast: 12 failure states of the small study, one planning variant, two
-states per chunk (6 chunks). This process and the Dask workers share the session's persistent
-compilation cache; the command-line runs (one JAX device per core) share one of their own, so
-each program compiles once for the whole test module."""
+states per chunk (6 chunks), two chunks per rollout batch (3 units of work). This process and
+the Dask workers share the session's persistent compilation cache; the command-line runs (one
+JAX device per core) share one of their own, so each program compiles once for the whole test
+module."""
 
 import os
 import signal
@@ -26,8 +27,16 @@ from jaxcable.runs import CallbackProgress, parse_shard, run_study
 
 ROOT = Path(__file__).resolve().parent.parent
 SMALL = ROOT / "sweeps" / "failure_study_small.toml"
-OVERRIDES = ["states.count=12", 'planning.variants=["actuator"]', "simulation.duration=0.6"]
 CHUNK = 2
+# Two chunks per rollout batch (a unit of work: a Dask task, a shard's batch): three units, so
+# that a worker or a shard can be killed between two of them.
+BATCH = 2 * CHUNK
+OVERRIDES = [
+    "states.count=12",
+    'planning.variants=["actuator"]',
+    "simulation.duration=0.6",
+    f"run.batch_states={BATCH}",
+]
 distributed = pytest.importorskip("distributed")
 
 
@@ -51,7 +60,7 @@ def spec():
 @pytest.fixture(scope="module")
 def reference(spec, cache, tmp_path_factory):
     path = tmp_path_factory.mktemp("ref") / "ref.zarr"
-    rep = run_study(spec, path, chunk_states=CHUNK, progress=False)
+    rep = run_study(spec, path, chunk_states=CHUNK, batch_states=BATCH, progress=False)
     assert rep.computed == rep.n_chunks == 6
     return path
 
@@ -112,19 +121,33 @@ def _done_or_none(path):
         return None
 
 
-def _assert_same_store(a: Path, b: Path, rtol: float = 0.0):
+def _assert_same_store(a: Path, b: Path, rtol: float = 0.0, atol: float = 0.0):
     """Equal stores: bitwise (``rtol=0``), or floats to ``rtol`` and everything else exactly."""
     da, db = open_study(a).load(), open_study(b).load()
     assert set(da.data_vars) == set(db.data_vars)
     for name in da.data_vars:
         x, y = da[name].values, db[name].values
-        if rtol and x.dtype.kind == "f":
-            np.testing.assert_allclose(x, y, rtol=rtol, atol=0, equal_nan=True, err_msg=name)
+        if (rtol or atol) and x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=rtol, atol=atol, equal_nan=True, err_msg=name)
         else:
             np.testing.assert_array_equal(x, y, err_msg=name)
     for name in da.coords:
         np.testing.assert_array_equal(da[name].values, db[name].values, err_msg=name)
     assert da.attrs == db.attrs
+
+
+def test_another_batch_size_gives_the_same_store_to_rounding(spec, reference, tmp_path):
+    """One chunk per rollout batch (6 batches of 2 states) against the reference's two (3 of
+    4): the same store to rounding, not bitwise (XLA compiles each batch shape on its own;
+    seen: 1 ulp in a position error, 1e-14 N against 1.2e-14 N in rounding-level
+    shortfalls). Every process of a run takes the run's batch
+    size, so its stores are bitwise equal (the tests above)."""
+    out = tmp_path / "one.zarr"
+    rep = run_study(spec, out, chunk_states=CHUNK, batch_states=CHUNK, progress=False)
+    assert rep.computed == 6
+    # As tests/test_studies.py compares batch and single runs: relative 1e-9, and 1e-12
+    # absolute for rounding-level values (1e-14 N tension shortfalls).
+    _assert_same_store(reference, out, rtol=1e-9, atol=1e-12)
 
 
 def test_progress_is_one_protocol(spec, reference, tmp_path):
@@ -133,11 +156,18 @@ def test_progress_is_one_protocol(spec, reference, tmp_path):
         spec,
         tmp_path / "p.zarr",
         chunk_states=CHUNK,
+        batch_states=BATCH,
         progress=CallbackProgress(lambda done, total: seen.append((done, total))),
     )
     assert seen[0] == (0, 12) and seen[-1] == (12, 12) and len(seen) == 7
     seen.clear()
-    run_study(spec, tmp_path / "p.zarr", chunk_states=CHUNK, progress=lambda d, t: seen.append(d))
+    run_study(
+        spec,
+        tmp_path / "p.zarr",
+        chunk_states=CHUNK,
+        batch_states=BATCH,
+        progress=lambda d, t: seen.append(d),
+    )
     assert seen == [12]  # resumed: nothing left
     _assert_same_store(reference, tmp_path / "p.zarr")
 
@@ -146,7 +176,7 @@ def test_a_second_run_on_a_store_in_use_is_refused(spec, reference, tmp_path):
     path = tmp_path / "busy.zarr"
     with store_lock(path, "run"):  # another run holds the store
         with pytest.raises(StoreInUse, match="in use by another run"):
-            run_study(spec, path, chunk_states=CHUNK, progress=False)
+            run_study(spec, path, chunk_states=CHUNK, batch_states=BATCH, progress=False)
     # Through the CLI: one line, exit code 2, nothing computed.
     with store_lock(path, "run"):
         proc = subprocess.run(
@@ -170,7 +200,7 @@ def test_a_second_run_on_a_store_in_use_is_refused(spec, reference, tmp_path):
     lines = [x for x in proc.stderr.splitlines() if x.startswith("jaxcable: error")]
     assert len(lines) == 1 and "in use by another run" in lines[0], proc.stderr
     # A lock released (the other run ended or died) leaves nothing stale behind.
-    run_study(spec, path, chunk_states=CHUNK, progress=False)
+    run_study(spec, path, chunk_states=CHUNK, batch_states=BATCH, progress=False)
     _assert_same_store(reference, path)
 
 
@@ -223,7 +253,9 @@ def test_a_store_that_another_run_is_creating_is_waited_for(spec, tmp_path):
     thread.start()
     assert half_made.wait(30)
     assert check_output(path, expect=layout.format) == "resume"  # the CLI's check: waited
-    rep = run_study(spec, path, chunk_states=CHUNK, progress=False, shard=(1, 2))
+    rep = run_study(
+        spec, path, chunk_states=CHUNK, batch_states=BATCH, progress=False, shard=(1, 2)
+    )
     thread.join()
     assert rep.computed == 3 and chunks_done(path)[1::2].all() and not chunks_done(path).all()
     # A folder of someone else's with such content is still refused at once.
@@ -231,7 +263,7 @@ def test_a_store_that_another_run_is_creating_is_waited_for(spec, tmp_path):
     other.mkdir()
     (other / "zarr.json").write_text("{}")
     with pytest.raises(StoreError, match="not a jaxcable store"):
-        run_study(spec, other, chunk_states=CHUNK, progress=False, shard=(1, 2))
+        run_study(spec, other, chunk_states=CHUNK, batch_states=BATCH, progress=False, shard=(1, 2))
     with pytest.raises(StoreError, match="not a jaxcable store"):
         check_output(other, expect=layout.format)
     assert sorted(e.name for e in other.iterdir()) == ["zarr.json"]
@@ -257,7 +289,12 @@ def test_dask_local_cluster_equals_the_plain_run_and_survives_a_killed_worker(
         Client(cluster) as client,
     ):
         rep = run_study(
-            spec, tmp_path / "d.zarr", chunk_states=CHUNK, progress=False, client=client
+            spec,
+            tmp_path / "d.zarr",
+            chunk_states=CHUNK,
+            batch_states=BATCH,
+            progress=False,
+            client=client,
         )
         assert rep.computed == 6
         _assert_same_store(reference, tmp_path / "d.zarr")
@@ -268,7 +305,9 @@ def test_dask_local_cluster_equals_the_plain_run_and_survives_a_killed_worker(
         result = {}
         runner = threading.Thread(
             target=lambda: result.update(
-                rep=run_study(spec, out, chunk_states=CHUNK, progress=False, client=client)
+                rep=run_study(
+                    spec, out, chunk_states=CHUNK, batch_states=BATCH, progress=False, client=client
+                )
             )
         )
         runner.start()

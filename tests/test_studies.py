@@ -3,9 +3,11 @@ study file, the batch path against single `simulate` runs (every variant, every 
 paper case as a study state, the store (labels, resume after a kill, refusal of another study,
 netCDF), the plots and the CLI."""
 
+import dataclasses
 import json
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import jax
@@ -14,7 +16,7 @@ import pytest
 import xarray as xr
 import zarr
 
-from jaxcable.errors import ConfigError, StoreError
+from jaxcable.errors import ConfigError, InputError, StoreError
 from jaxcable.io import load_study, open_study
 from jaxcable.recovery import simulate
 from jaxcable.recovery.types import planning_settings
@@ -26,8 +28,11 @@ from jaxcable.studies import (
     StateSampling,
     compute,
     in_nominal_workspace,
+    iter_study_chunks,
     quasi_random,
+    study_layout,
 )
+from jaxcable.studies.engine import BATCH_STATES, METRICS, chunks_per_batch
 
 ROOT = Path(__file__).resolve().parent.parent
 SWEEPS = ROOT / "sweeps"
@@ -40,12 +45,17 @@ RTOL = 1e-9
 @pytest.fixture(scope="module")
 def small():
     # Through the session's program store, as a study runs its chunks (the store equals
-    # simulate_batch bitwise: tests/test_programs.py): one program with the CLI study below
-    # and tests/test_verdict.py's audit.
+    # simulate_batch bitwise: tests/test_programs.py), in the batches of a study run (its
+    # three 16-state chunks per variant at once): one program with the store below.
     loaded = load_study(SMALL)
     store = store_for_cache()
     before = store.exported + store.loaded, len(store._calls)
-    ds = compute(loaded.spec, loaded.chunk_states, simulate=store.simulate_batch)
+    ds = compute(
+        loaded.spec,
+        loaded.chunk_states,
+        simulate=store.simulate_batch,
+        batch_states=BATCH_STATES,
+    )
     # The planning variant is data: the study's three variants share one program (traced or
     # loaded at most once: one key).
     assert store.exported + store.loaded - before[0] <= 1
@@ -101,6 +111,70 @@ def test_states_lie_in_the_nominal_workspace(paper):
         sampling="grid",
     ).generate(paper, sp)
     assert grid.n == 48 and 0 < grid.in_workspace.sum() < 48  # flagged, kept
+
+
+def test_small_chunks_roll_out_together_and_land_where_they_belong(paper):
+    """Chunks rolled out several at a time (one batch per unit of work) give each chunk its
+    own states' results, whichever chunks are left: a stand-in rollout whose every metric
+    names its state and variant, on a grid of 48 states with some outside the workspace."""
+    spec = load_study(SMALL).spec
+    grid = StateSampling(
+        x=Interval(-0.2, 2.6, 8),
+        y=Interval(-0.2, 1.8, 6),
+        z=Levels((0.3,)),
+        speed=Levels((0.5,)),
+        direction=np.array([[1.0, 0, 0]]),
+        time=Levels((0.3,)),
+        broken=(2,),
+        sampling="grid",
+    ).generate(paper, {2: np.array([0.55, 0.6, 0.3])})
+    spec = dataclasses.replace(spec, states=grid)
+    plan = study_layout(spec, 16).plan  # 3 variants x 3 chunks of 16 states
+    assert chunks_per_batch(plan) == 3 and chunks_per_batch(plan, 40) == 2
+    calls = []
+
+    def code(cases, settings):
+        r = np.asarray(cases.r_fail)
+        return r[:, 0] * 1e3 + r[:, 1] + 1e6 * int(np.asarray(settings.variant))
+
+    def stand_in(robot, cases, settings, devices=None):
+        calls.append(len(cases.broken))
+        value = code(cases, settings)
+        return types.SimpleNamespace(**{f: value for f in METRICS[:-1]})
+
+    def run(chunks, per_batch):
+        calls.clear()
+        return {
+            k: (region, out)
+            for k, region, out in iter_study_chunks(
+                spec, plan, chunks, simulate=stand_in, per_batch=per_batch
+            )
+        }
+
+    one = run(None, 1)
+    assert calls == [16] * 9
+    three = run(None, 3)
+    assert calls == [48] * 3  # one batch per variant
+    some = run([0, 2, 4, 5, 7], 3)
+    assert calls == [48, 48, 48]  # [0, 2], [4, 5], [7]: each batch padded to 3 chunks
+    assert list(three) == list(one) and list(some) == [0, 2, 4, 5, 7]
+    inside = grid.in_workspace
+    assert 0 < inside.sum() < 48
+    for k, (region, out) in one.items():
+        for other in (three, some):
+            if k in other:
+                assert other[k][0] == region
+                for name, value in out.items():
+                    np.testing.assert_array_equal(other[k][1][name], value, err_msg=name)
+        rows = np.arange(region[-1].start, region[-1].stop)
+        variant = region[0].start
+        want = grid.r_fail[rows, 0] * 1e3 + grid.r_fail[rows, 1] + 1e6 * variant
+        got = out["recovery_time_s"][0]
+        np.testing.assert_array_equal(got[inside[rows]], want[inside[rows]])
+        assert np.isnan(got[~inside[rows]]).all()
+        np.testing.assert_array_equal(out["simulated"][0], inside[rows])
+    with pytest.raises(InputError, match="batch_states: expected a positive integer"):
+        chunks_per_batch(plan, 0)
 
 
 def test_study_file(small):

@@ -97,6 +97,9 @@ class StudyFile:
     spec: StudySpec
     sampling: StateSampling
     chunk_states: int = DEFAULT_CHUNK_STATES
+    #: ``[run] batch_states``: states per rollout batch (None: the default,
+    #: :data:`~jaxcable.studies.engine.BATCH_STATES`; :func:`~jaxcable.runs.run_study`).
+    batch_states: int | None = None
 
 
 def _quantity(value: Any, source: Source, keys: tuple[str, ...], *, grid: bool):
@@ -284,8 +287,9 @@ def study_from_dict(
         Axis(k, axis_values(v, source, ("params", k)), PARAM_UNITS[k]) for k, v in ptab.items()
     )
     settings = settings_from_tables(data, source)
-    run = table(data, "run", ("chunk_states", "dtype"), source)
+    run = table(data, "run", ("chunk_states", "batch_states", "dtype"), source)
     chunk = as_int(run, "chunk_states", source, ("run",)) if "chunk_states" in run else None
+    batch = as_int(run, "batch_states", source, ("run",)) if "batch_states" in run else None
     dtype = as_str(run, "dtype", source, ("run",), DTYPES) if "dtype" in run else "float64"
     try:
         states = sampling.lazy(robot, sp)
@@ -318,7 +322,7 @@ def study_from_dict(
     except InputError as err:
         raise source.wrap(err, (), keymap) from None
     chunk = max(chunk or DEFAULT_CHUNK_STATES, -(-spec.states.n // MAX_CHUNKS_PER_VARIANT))
-    return StudyFile(spec=spec, sampling=sampling, chunk_states=chunk)
+    return StudyFile(spec=spec, sampling=sampling, chunk_states=chunk, batch_states=batch)
 
 
 def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> StudyFile:

@@ -875,12 +875,19 @@ def _context(robot, settings, block, k) -> StepContext:
     return StepContext(robot, settings, k * dt, dt, block)
 
 
-def _step(ctx: StepContext, cases, l0, carry: Carry, record: bool):
-    r"""One control step of the whole batch (batch axis last everywhere): the stages in order."""
-    robot, dt = ctx.robot, ctx.dt
+def _sense(ctx: StepContext, cases, l0, carry: Carry) -> Sensed:
+    """Stage :func:`sense` for the whole batch (batch axis last)."""
     # Each stage under its own name scope: profiles and HLO dumps name the stage of every op.
     with jax.named_scope("sense"):
-        sensed = _vm(lambda c, l_, cr: sense(ctx, c, l_, cr))(cases, l0, carry)
+        return _vm(lambda c, l_, cr: sense(ctx, c, l_, cr))(cases, l0, carry)
+
+
+def _step(ctx: StepContext, cases, l0, carry: Carry, record: bool, sensed: Sensed | None = None):
+    r"""One control step of the whole batch (batch axis last everywhere): the stages in order
+    (``sensed``: the step's :func:`sense`, when the caller has it already)."""
+    robot, dt = ctx.robot, ctx.dt
+    if sensed is None:
+        sensed = _sense(ctx, cases, l0, carry)
     with jax.named_scope("plan_events"):
         lout = plan_events(ctx, cases, carry, sensed)
     with jax.named_scope("transition"):
@@ -939,15 +946,13 @@ def _all_nominal(cases, t) -> jax.Array:
     return before
 
 
-def _nominal_step(ctx: StepContext, cases, l0, carry: Carry) -> Carry:
+def _nominal_step(ctx: StepContext, cases, l0, carry: Carry, sensed: Sensed) -> Carry:
     r""":func:`_step` of a batch none of whose samples has failed by the step's time
-    (:func:`_all_nominal`), bitwise the same carry: the sensing (the estimate is carried) and
-    the prescribed motion at the end of the step (:func:`nominal_state`), the start's taut
-    set (:func:`plant_substeps`); the phase, the line and the metric accumulators stay as
-    they are (nothing is detected, planned or judged before the failure), and no
+    (:func:`_all_nominal`), bitwise the same carry: the sensing ``sensed`` (the estimate is
+    carried) and the prescribed motion at the end of the step (:func:`nominal_state`), the
+    start's taut set (:func:`plant_substeps`); the phase, the line and the metric accumulators
+    stay as they are (nothing is detected, planned or judged before the failure), and no
     re-tightening is counted. Neither the planner, the plant nor the metrics run."""
-    with jax.named_scope("sense"):
-        sensed = _vm(lambda c, l_, cr: sense(ctx, c, l_, cr))(cases, l0, carry)
     with jax.named_scope("plant_substeps"):
         plant = _prescribed(ctx, cases, l0)
     return carry._replace(
@@ -996,12 +1001,16 @@ def rollout(
         if record:  # the time series of the nominal steps too: every stage at every step
             return _step(ctx, cases, l0, carry, record)
         # Before the first failure of every sample, nothing but the sensing changes the carry
-        # (the motion is prescribed, nothing is judged): a branch of the whole batch.
+        # (the motion is prescribed, nothing is judged): a branch of the whole batch. The
+        # sensing runs before it, for both branches (traced once: in each branch, it was a
+        # tenth of the program that XLA compiles and rebuilds at every load).
+        sensed = _sense(ctx, cases, l0, carry)
         return jax.lax.cond(
             _all_nominal(cases, ctx.t),
-            lambda c: (_nominal_step(ctx, cases, l0, c), None),
-            lambda c: _step(ctx, cases, l0, c, record),
+            lambda c, s: (_nominal_step(ctx, cases, l0, c, s), None),
+            lambda c, s: _step(ctx, cases, l0, c, record, s),
             carry,
+            sensed,
         )
 
     last, traj = jax.lax.scan(body, carry0, jnp.arange(settings.steps))

@@ -11,18 +11,21 @@ computed again), and runs the chunks left
 * **here** (the default): in this process, the next chunk dispatched to the devices before the
   current one is written (the source's own pipelining);
 * **on a Dask cluster** (``scheduler=`` a running scheduler's address, ``workers=N`` a local
-  cluster of N processes, or ``client=``): one task per chunk, which computes the chunk on the
-  worker and writes its region into the one store, then records it done; the client waits and
-  shows progress. A worker lost mid-chunk loses nothing: Dask runs the task again elsewhere
-  (the write is idempotent) and the resume record only says "done" after the data is there;
+  cluster of N processes, or ``client=``): one task per unit of work (a chunk, or the few small
+  chunks of a failure study rolled out as one batch: the source's ``units``), which computes
+  its chunks on the worker and writes each one's region into the one store, then records it
+  done; the client waits and shows progress. A worker lost mid-task loses nothing: Dask runs
+  the task again elsewhere (the writes are idempotent) and the resume record only says "done"
+  after the data is there;
 * **as one shard of a job array** (``shard=(K, N)``, 0 <= K < N): the chunks ``k`` with
   ``k % N == K``, in processes that share the store without talking to each other (each holds
   its shard's lock; the run lock is shared between shards and exclusive otherwise). Whichever
   shard finds every chunk done consolidates the store; a killed shard is rerun as it was.
 
 The chunk ``source`` is an object with ``iter_chunks(layout, todo)`` yielding
-``(k, region, {variable: array})`` (and picklable, for Dask): :class:`StudyChunks`,
-:class:`SweepChunks`.
+``(k, region, {variable: array})`` (and picklable, for Dask), and optionally ``units(layout,
+todo)``, the chunks ``todo`` as lists computed together (default: each chunk alone):
+:class:`~jaxcable.runs.results.StudyChunks`, :class:`~jaxcable.runs.results.SweepChunks`.
 """
 
 from __future__ import annotations
@@ -42,7 +45,6 @@ from jaxcable.io.store import (
     prepare_store,
     remove_lock_files,
     store_lock,
-    write_chunk,
 )
 from jaxcable.runs.progress import Progress, as_progress
 
@@ -101,14 +103,22 @@ def _jax_settings() -> dict:
     return {name: getattr(jax.config, name) for name in _JAX_SETTINGS}
 
 
-def _dask_chunk(source, path: str, layout: ResultLayout, k: int, settings: dict) -> int:
-    """One Dask task: compute chunk ``k`` on the worker, write it, record it done."""
+def _units(source, layout: ResultLayout, todo) -> list[list[int]]:
+    """The chunks ``todo`` as the source's units of work (each chunk alone by default)."""
+    units = getattr(source, "units", None)
+    return [[int(k)] for k in todo] if units is None else units(layout, todo)
+
+
+def _dask_unit(source, path: str, layout: ResultLayout, unit: list[int], settings: dict) -> int:
+    """One Dask task: compute the chunks of ``unit`` on the worker (one batch), write each one
+    and record it done; returns the number of items written."""
     from jaxcable.runs._worker import apply
 
     apply(settings)
-    for kk, region, values in source.iter_chunks(layout, [k]):
-        write_chunk(path, layout, kk, region, values)
-    return k
+    writer = ChunkWriter(path, layout)
+    for k, region, values in source.iter_chunks(layout, unit):
+        writer.write(k, region, values)
+    return sum(layout.plan.items(k) for k in unit)
 
 
 @contextlib.contextmanager
@@ -140,22 +150,23 @@ def _run_dask(source, path, layout, todo, progress: Progress, target, client) ->
     from jaxcable.runs._worker import JaxSettings
 
     settings = _jax_settings()
-    plan = layout.plan
     with _dask_client(target, client) as c:
         # Before anything of jaxcable's reaches a worker: float64 and the compilation cache.
         c.register_plugin(JaxSettings(settings))
         src = c.scatter(source, broadcast=True)
         tag = layout.fingerprint[:12]
+        units = _units(source, layout, todo)
         futures = [
-            c.submit(_dask_chunk, src, str(path), layout, k, settings, key=f"jaxcable-{tag}-{k}")
-            for k in todo
+            c.submit(_dask_unit, src, str(path), layout, u, settings, key=f"jaxcable-{tag}-{u[0]}")
+            for u in units
         ]
         done = 0
         try:
+            by_key = {fut.key: unit for fut, unit in zip(futures, units, strict=True)}
             for fut in as_completed(futures):
-                k = fut.result()  # a task that failed for good raises here
-                done += 1
-                progress.update(plan.items(k))
+                items = fut.result()  # a task that failed for good raises here
+                done += len(by_key[fut.key])
+                progress.update(items)
         finally:
             for fut in futures:
                 fut.cancel()

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxcable.chunks import work_units
 from jaxcable.errors import StoreError
 from jaxcable.io.store import StoreReport, chunk_coords, write_group
 from jaxcable.maps.dataset import sweep_layout
@@ -20,7 +21,13 @@ from jaxcable.maps.spec import SweepSpec
 from jaxcable.recovery.rollout import simulate_batch
 from jaxcable.runs.engine import DaskTarget, run_chunks
 from jaxcable.runs.programs import store_for_cache
-from jaxcable.studies.engine import in_study_dtype, iter_study_chunks, study_layout, study_precision
+from jaxcable.studies.engine import (
+    chunks_per_batch,
+    in_study_dtype,
+    iter_study_chunks,
+    study_layout,
+    study_precision,
+)
 from jaxcable.studies.spec import DEFAULT_CHUNK_STATES, StudySpec
 from jaxcable.studies.states import state_columns
 
@@ -51,15 +58,19 @@ class SweepChunks:
     def iter_chunks(self, layout, todo):
         return iter_chunks(self.spec, layout.plan, list(todo), devices=self.devices)
 
+    def units(self, layout, todo) -> list[list[int]]:
+        """Every chunk a unit of its own (a sweep's chunks are large already)."""
+        return [[int(k)] for k in todo]
+
     def __getstate__(self):
         # Devices stay on the host that made them (a Dask worker uses its own), and JAX arrays
         # travel as NumPy arrays: unpickled in a process that has not yet enabled float64 they
         # would come back as float32.
-        return {"spec": _host_arrays(self.spec), "devices": None}
+        return {**self.__dict__, "spec": _host_arrays(self.spec), "devices": None}
 
     def __setstate__(self, state):
-        object.__setattr__(self, "spec", state["spec"])
-        object.__setattr__(self, "devices", None)
+        for name, value in state.items():
+            object.__setattr__(self, name, value)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,12 +80,23 @@ class StudyChunks(SweepChunks):
     (:func:`jaxcable.io.store.chunk_coords`: the states are made chunk by chunk, never whole)."""
 
     spec: StudySpec
+    batch_states: int | None = None  # states per rollout batch (chunks_per_batch)
+
+    def units(self, layout, todo) -> list[list[int]]:
+        """The chunks ``todo`` as the units that are rolled out as one batch each (a Dask task
+        each; :func:`~jaxcable.studies.engine.chunks_per_batch`)."""
+        return work_units(layout.plan, todo, chunks_per_batch(layout.plan, self.batch_states))
 
     def iter_chunks(self, layout, todo):
         store = store_for_cache()
         simulate = simulate_batch if store is None else store.simulate_batch
         chunks = iter_study_chunks(
-            self.spec, layout.plan, list(todo), devices=self.devices, simulate=simulate
+            self.spec,
+            layout.plan,
+            list(todo),
+            devices=self.devices,
+            simulate=simulate,
+            per_batch=chunks_per_batch(layout.plan, self.batch_states),
         )
         for k, region, values in chunks:
             names = chunk_coords(layout, k)
@@ -127,14 +149,22 @@ def run_study(
     dask: DaskTarget | None = None,
     client=None,
     shard: tuple[int, int] | None = None,
+    batch_states: int | None = None,
 ) -> StoreReport:
     r"""Roll out a failure study into the Zarr store ``path``, chunk by chunk, resuming a store
-    of the same study (:func:`jaxcable.runs.engine.run_chunks`): one compilation per planning
-    variant and process, each chunk sharded over ``devices`` here."""
+    of the same study (:func:`jaxcable.runs.engine.run_chunks`): one compilation per process,
+    each batch sharded over ``devices`` here. ``batch_states``: states per rollout batch
+    (default :data:`~jaxcable.studies.engine.BATCH_STATES`): chunks of fewer states are rolled
+    out several at a time, a Dask task or a shard's batch each
+    (:func:`~jaxcable.studies.engine.chunks_per_batch`). Every process of one run (workers,
+    shards, a resume) must take the same value for stores that are equal bitwise; another
+    value gives the same store to rounding (XLA compiles each batch shape on its own)."""
+    layout = study_layout(spec, chunk_states)
+    chunks_per_batch(layout.plan, batch_states)  # a bad value: one error before any work
     return run_chunks(
-        study_layout(spec, chunk_states),
+        layout,
         path,
-        StudyChunks(spec, devices),
+        StudyChunks(spec, devices, batch_states),
         what="study",
         overwrite=overwrite,
         progress=progress,

@@ -1,13 +1,14 @@
 r"""The study engine: a :class:`~jaxcable.studies.spec.StudySpec` rolled out chunk by chunk.
 
 :func:`study_layout` lays a study out on its labelled dimensions (parameters, ``planning``,
-``state``) and cuts the states into chunks; :func:`iter_study_chunks` rolls each chunk out with
-the batch rollout (:func:`jaxcable.recovery.rollout.simulate_batch`: one compilation per
-planning variant, sharded over the local devices), dispatching the next chunk before the
-current one is copied back; :func:`compute` keeps the results in memory. States outside the
-nominal workspace are not simulated: their places in a chunk are filled with a copy of a state
-that is (the chunk keeps its compiled shape) and their metrics are the fill values (NaN,
-False, -1), flagged by ``simulated``.
+``state``) and cuts the states into chunks; :func:`iter_study_chunks` rolls the chunks out with
+the batch rollout (:func:`jaxcable.recovery.rollout.simulate_batch`: one compilation for every
+planning variant, sharded over the local devices), small chunks several to a batch
+(:func:`chunks_per_batch`), two batches dispatched ahead of the one copied back;
+:func:`compute` keeps the results in memory. States outside the nominal workspace are not
+simulated: their places in a batch are filled with a copy of a state that is (the batch keeps
+its compiled shape) and their metrics are the fill values (NaN, False, -1), flagged by
+``simulated``.
 
 A study of ``dtype="float32"`` casts the robot, the settings and the states to float32
 (:func:`cast_floats`) and traces its rollout with 64-bit types disabled
@@ -18,6 +19,7 @@ as float32.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 from collections.abc import Iterator
 
@@ -26,7 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcable._version import __version__
-from jaxcable.chunks import Plan, ResultLayout, Variable, plan_chunks
+from jaxcable.chunks import Plan, ResultLayout, Variable, plan_chunks, work_units
+from jaxcable.errors import InputError
 from jaxcable.model.robot import robot_dict
 from jaxcable.recovery.metrics import SUMMARY_FIELDS, store_variables
 from jaxcable.recovery.rollout import simulate_batch
@@ -39,6 +42,8 @@ __all__ = [
     "METRICS",
     "study_layout",
     "iter_study_chunks",
+    "chunks_per_batch",
+    "BATCH_STATES",
     "compute",
     "cast_floats",
     "in_study_dtype",
@@ -47,6 +52,11 @@ __all__ = [
 
 FORMAT = "jaxcable-study/2"  # 2: the metrics table of 0.3 (per phase), labels by name
 
+#: States per rollout batch of a study run (:func:`chunks_per_batch`): chunks smaller than this
+#: are rolled out several at a time (at most a row's: one parameter point and variant).
+BATCH_STATES = 256
+#: Rollout batches dispatched ahead of the one whose results are collected.
+_IN_FLIGHT = 2
 #: Every :class:`~jaxcable.recovery.types.Summary` field (the metrics table,
 #: :data:`jaxcable.recovery.metrics.METRICS`), and ``simulated``.
 METRICS = (*SUMMARY_FIELDS, "simulated")
@@ -152,6 +162,22 @@ def _pad(x: np.ndarray, n: int) -> np.ndarray:
     return np.concatenate([x, np.repeat(x[-1:], n - len(x), axis=0)])
 
 
+def chunks_per_batch(plan: Plan, batch_states: int | None = None) -> int:
+    r"""How many chunks of a study's ``plan`` one rollout batch takes: as many of a row's chunks
+    (one parameter point and planning variant) as fit in ``batch_states`` states (default
+    :data:`BATCH_STATES`), at least one. Small chunks (fine-grained resuming) then still
+    roll out in batches large enough to keep the devices busy: the small study's 16-state
+    chunks cost 0.083 s each on this project's 2-core machine, its 48-state batches of three
+    0.17 s."""
+    size = plan.chunk[-1]
+    batch = BATCH_STATES if batch_states is None else batch_states
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise InputError(
+            f"batch_states: expected a positive integer, got {batch!r}", field="batch_states"
+        )
+    return max(1, min(plan.grid[-1], batch // size))
+
+
 def iter_study_chunks(
     spec: StudySpec,
     plan: Plan,
@@ -159,33 +185,45 @@ def iter_study_chunks(
     *,
     devices=None,
     simulate=simulate_batch,
+    per_batch: int = 1,
 ) -> Iterator[tuple[int, tuple[slice, ...], dict[str, np.ndarray]]]:
     r"""Roll out chunks (default: all, in order) and yield ``(k, region, metrics)`` with NumPy
-    arrays of the region's shape. Every chunk is padded to the chunk's number of states, and
-    the planning variant is data, so a study compiles once; memory is bounded by two chunks
-    (no time series). ``simulate``: the batch rollout, with
+    arrays of the region's shape. The chunks are rolled out ``per_batch`` at a time
+    (:func:`~jaxcable.chunks.work_units`: chunks of one row of the plan, in order; see
+    :func:`chunks_per_batch`), every batch padded to ``per_batch`` chunks' states, and the
+    planning variant is data, so a study compiles once; memory is bounded by three batches
+    (two in flight while one is collected; no time series). XLA compiles each batch shape
+    on its own: another ``per_batch`` gives the same results to rounding
+    (tests/test_runs.py), the same one bitwise.
+    ``simulate``: the batch rollout, with
     :func:`~jaxcable.recovery.rollout.simulate_batch`'s signature and results (the run layer
     passes one that keeps its traced program, :mod:`jaxcable.runs.programs`)."""
     chunks = list(range(plan.n_chunks)) if chunks is None else list(chunks)
     n_outer = len(spec.params)
-    size = plan.chunk[-1]
+    size = plan.chunk[-1] * per_batch
 
-    def dispatch(k):
-        region = plan.region(k)
+    def dispatch(unit):
+        first = plan.region(unit[0])  # every chunk of a unit has the same row
         values = {
             p.name: float(p.values[s.start])
-            for p, s in zip(spec.params, region[:n_outer], strict=True)
+            for p, s in zip(spec.params, first[:n_outer], strict=True)
         }
-        planning = spec.planning[region[n_outer].start]
-        states = spec.states.take(np.arange(region[-1].start, region[-1].stop))
-        run = np.flatnonzero(states.in_workspace)
-        if len(run) == 0:
-            return k, region, states, run, None
+        planning = spec.planning[first[n_outer].start]
+        parts, rows = [], []
+        for k in unit:
+            region = plan.region(k)
+            states = spec.states.take(np.arange(region[-1].start, region[-1].stop))
+            run = np.flatnonzero(states.in_workspace)
+            parts.append((k, region, states, run))
+            rows.append(run + region[-1].start)
+        rows = np.concatenate(rows)
+        if len(rows) == 0:
+            return parts, None
         # The states are made (and checked against the workspace) as in float64; only the
         # rollout runs in the study's dtype.
         with study_precision(spec.dtype):
             dtype = jnp.result_type(float)  # float32 under study_precision("float32")
-            cases = states.take(_pad(run, size)).cases(dtype)
+            cases = spec.states.take(_pad(rows, size)).cases(dtype)
             robot = jax.tree_util.tree_map(jnp.asarray, spec.robot_at(values))
             # The planning variant as data: every variant of the study shares one compilation.
             settings = planning_settings(
@@ -193,31 +231,38 @@ def iter_study_chunks(
             )
             robot, settings = in_study_dtype(spec, robot, settings)
             summary = simulate(robot, cases, settings, devices=devices)
-        return k, region, states, run, summary
+        return parts, summary
 
     def collect(pending):
-        k, region, states, run, summary = pending
-        n = states.n
-        shape = tuple(s.stop - s.start for s in region)
-        out = {}
-        for name in METRICS:
-            var = _variable(name, spec.dtype)
-            arr = np.full(n, var.fill, var.dtype)
-            if name == "simulated":
-                arr[run] = True
-            elif summary is not None:
-                arr[run] = np.asarray(getattr(summary, name))[: len(run)]
-            out[name] = arr.reshape(shape)
-        return k, region, out
+        parts, summary = pending
+        fields = {}
+        if summary is not None:
+            fields = {name: np.asarray(getattr(summary, name)) for name in SUMMARY_FIELDS}
+        at = 0  # the first row of the part's states in the batch
+        for k, region, states, run in parts:
+            shape = tuple(s.stop - s.start for s in region)
+            out = {}
+            for name in METRICS:
+                var = _variable(name, spec.dtype)
+                arr = np.full(states.n, var.fill, var.dtype)
+                if name == "simulated":
+                    arr[run] = True
+                elif fields:
+                    arr[run] = fields[name][at : at + len(run)]
+                out[name] = arr.reshape(shape)
+            at += len(run)
+            yield k, region, out
 
-    pending = None
-    for k in chunks:
-        nxt = dispatch(k)
-        if pending is not None:
-            yield collect(pending)
-        pending = nxt
-    if pending is not None:
-        yield collect(pending)
+    # Two batches in flight (dispatched to the devices, JAX's dispatch being asynchronous)
+    # while the caller writes the one before: with one, the devices waited for the writes
+    # between two batches.
+    pending: collections.deque = collections.deque()
+    for unit in work_units(plan, chunks, per_batch):
+        pending.append(dispatch(unit))
+        if len(pending) > _IN_FLIGHT:
+            yield from collect(pending.popleft())
+    while pending:
+        yield from collect(pending.popleft())
 
 
 def compute(
@@ -226,13 +271,20 @@ def compute(
     *,
     devices=None,
     simulate=simulate_batch,
+    batch_states: int | None = None,
 ):
     r"""Roll out a whole study in memory; returns the labelled :class:`xarray.Dataset` (the
     layout of a store written by :func:`jaxcable.runs.run_study`). ``simulate``: the batch
-    rollout, as for :func:`iter_study_chunks` (e.g. a program store's ``simulate_batch``)."""
+    rollout, as for :func:`iter_study_chunks` (e.g. a program store's ``simulate_batch``).
+    ``batch_states``: states per rollout batch (:func:`chunks_per_batch`); default one chunk
+    per batch (a fixed batch shape of ``chunk_states`` states, which the design tools
+    reuse), where :func:`~jaxcable.runs.run_study` takes :data:`BATCH_STATES`."""
     layout = study_layout(spec, chunk_states)
     arrays = layout.empty()
-    chunks = iter_study_chunks(spec, layout.plan, devices=devices, simulate=simulate)
+    per_batch = 1 if batch_states is None else chunks_per_batch(layout.plan, batch_states)
+    chunks = iter_study_chunks(
+        spec, layout.plan, devices=devices, simulate=simulate, per_batch=per_batch
+    )
     for _, region, values in chunks:
         for name, value in values.items():
             arrays[name][region] = value
