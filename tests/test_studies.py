@@ -100,25 +100,13 @@ def test_states_lie_in_the_nominal_workspace(paper):
     # the intact robot cannot hold (so a box region flags them instead).
     box = StateSampling(**{**sampling.__dict__, "region": "box"}).generate(paper, sp)
     assert not box.in_workspace.any() or box.in_workspace.all()  # box: not checked
-    grid = StateSampling(
-        x=Interval(-0.2, 2.6, 8),
-        y=Interval(-0.2, 1.8, 6),
-        z=Levels((0.3,)),
-        speed=Levels((0.5,)),
-        direction=np.array([[1.0, 0, 0]]),
-        time=Levels((0.3,)),
-        broken=(2,),
-        sampling="grid",
-    ).generate(paper, sp)
+    grid = _grid(paper)
     assert grid.n == 48 and 0 < grid.in_workspace.sum() < 48  # flagged, kept
 
 
-def test_small_chunks_roll_out_together_and_land_where_they_belong(paper):
-    """Chunks rolled out several at a time (one batch per unit of work) give each chunk its
-    own states' results, whichever chunks are left: a stand-in rollout whose every metric
-    names its state and variant, on a grid of 48 states with some outside the workspace."""
-    spec = load_study(SMALL).spec
-    grid = StateSampling(
+def _grid(paper):
+    """48 grid states of cable 3 (0-based 2), some outside the nominal workspace (flagged)."""
+    return StateSampling(
         x=Interval(-0.2, 2.6, 8),
         y=Interval(-0.2, 1.8, 6),
         z=Levels((0.3,)),
@@ -128,7 +116,14 @@ def test_small_chunks_roll_out_together_and_land_where_they_belong(paper):
         broken=(2,),
         sampling="grid",
     ).generate(paper, {2: np.array([0.55, 0.6, 0.3])})
-    spec = dataclasses.replace(spec, states=grid)
+
+
+def test_small_chunks_roll_out_together_and_land_where_they_belong(paper):
+    """Chunks rolled out several at a time (one batch per unit of work) give each chunk its
+    own states' results, whichever chunks are left: a stand-in rollout whose every metric
+    names its state and variant, on a grid of 48 states with some outside the workspace."""
+    grid = _grid(paper)
+    spec = dataclasses.replace(load_study(SMALL).spec, states=grid)
     plan = study_layout(spec, 16).plan  # 3 variants x 3 chunks of 16 states
     assert chunks_per_batch(plan) == 3 and chunks_per_batch(plan, 40) == 2
     calls = []
