@@ -281,7 +281,9 @@ def survivability_figures(sf, store, out_dir: str | Path, log) -> str:
     (:func:`~jaxcable.report.comparison.survivability_markdown`)."""
     spec = sf.spec
     log(f"{store}: {spec.states.n:,} failure states x {len(spec.planning)} variant(s)")
-    rep = run_study(spec, store, chunk_states=sf.chunk_states, progress=True)
+    rep = run_study(
+        spec, store, chunk_states=sf.chunk_states, batch_states=sf.batch_states, progress=True
+    )
     if rep.items:
         log(f"{store}: {rep.items:,} rollouts in {rep.seconds:.1f} s")
     ds = open_study(store).load()
@@ -355,7 +357,13 @@ def make_figures(
                     f"{study_store}: rolling out {sf.spec.states.n:,} failure states x "
                     f"{len(sf.spec.planning)} variants"
                 )
-                rep = run_study(sf.spec, study_store, chunk_states=sf.chunk_states, progress=True)
+                rep = run_study(
+                    sf.spec,
+                    study_store,
+                    chunk_states=sf.chunk_states,
+                    batch_states=sf.batch_states,
+                    progress=True,
+                )
                 log(f"{study_store}: {rep.items:,} rollouts in {rep.seconds:.1f} s")
             ds = open_study(study_store).load()
         study_figures(ds, out_dir, log)
