@@ -29,10 +29,10 @@ SMALL = Path(__file__).resolve().parent.parent / "sweeps" / "failure_study_small
 
 @pytest.fixture(scope="module")
 def batch():
-    """48 states of the small study, the variant as data (the study's batch of three 16-state
-    chunks: the program tests/test_verdict.py and the studies compile too)."""
+    """16 states of the small study (one of its chunks), the variant as data: the program
+    tests/test_verdict.py compiles too."""
     spec = load_study(SMALL).spec
-    cases = spec.states.take(np.arange(48)).cases(jnp.float64)
+    cases = spec.states.take(np.arange(16)).cases(jnp.float64)
     settings = planning_settings(spec.settings, "iterative", among=spec.planning)
     return spec.robot, cases, settings
 

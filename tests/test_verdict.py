@@ -229,14 +229,13 @@ def small():
 
 
 def _run(spec, planning, idx, **settings):
-    """The states ``idx`` of the small study in a batch of 48 (padded with the last), the
+    """The states ``idx`` of the small study in a batch of 16 (padded with the last), the
     variant as data as in the study, through the session's program store as a study runs its
     chunks (:func:`jaxcable.runs.programs.store_for_cache`; the store equals
     ``simulate_batch`` bitwise, tests/test_programs.py): every run here shares one program,
-    the study's own (its batches are three 16-state chunks: tests/test_studies.py runs the
-    same one)."""
+    a chunk's (16 states; tests/test_programs.py compiles the same one)."""
     idx = np.asarray(idx)
-    padded = np.concatenate([idx, np.repeat(idx[-1:], 48 - len(idx))])
+    padded = np.concatenate([idx, np.repeat(idx[-1:], 16 - len(idx))])
     cases = spec.states.take(padded).cases(jnp.float64)
     st = planning_settings(spec.settings, planning, among=spec.planning)
     st = dataclasses.replace(st, **settings)

@@ -8,8 +8,8 @@ store's run lock (a second run on a store in use is refused at once:
 (:func:`~jaxcable.io.store.prepare_store`: a chunk recorded as done whose data is missing is
 computed again), and runs the chunks left
 
-* **here** (the default): in this process, the next chunk dispatched to the devices before the
-  current one is written (the source's own pipelining);
+* **here** (the default): in this process, the next batches dispatched to the devices before
+  the current one is written (the source's own pipelining);
 * **on a Dask cluster** (``scheduler=`` a running scheduler's address, ``workers=N`` a local
   cluster of N processes, or ``client=``): one task per unit of work (a chunk, or the few small
   chunks of a failure study rolled out as one batch: the source's ``units``), which computes

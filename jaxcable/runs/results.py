@@ -58,10 +58,6 @@ class SweepChunks:
     def iter_chunks(self, layout, todo):
         return iter_chunks(self.spec, layout.plan, list(todo), devices=self.devices)
 
-    def units(self, layout, todo) -> list[list[int]]:
-        """Every chunk a unit of its own (a sweep's chunks are large already)."""
-        return [[int(k)] for k in todo]
-
     def __getstate__(self):
         # Devices stay on the host that made them (a Dask worker uses its own), and JAX arrays
         # travel as NumPy arrays: unpickled in a process that has not yet enabled float64 they
