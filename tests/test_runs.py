@@ -121,8 +121,9 @@ def _done_or_none(path):
         return None
 
 
-def _assert_same_store(a: Path, b: Path, rtol: float = 0.0, atol: float = 0.0):
-    """Equal stores: bitwise (``rtol=0``), or floats to ``rtol`` and everything else exactly."""
+def _assert_same_store(a: Path, b: Path, rtol: float = 0.0, atol: float = 0.0, attrs_but=()):
+    """Equal stores: bitwise (``rtol=0``), or floats to ``rtol`` and everything else exactly;
+    the same attributes but ``attrs_but``."""
     da, db = open_study(a).load(), open_study(b).load()
     assert set(da.data_vars) == set(db.data_vars)
     for name in da.data_vars:
@@ -133,7 +134,10 @@ def _assert_same_store(a: Path, b: Path, rtol: float = 0.0, atol: float = 0.0):
             np.testing.assert_array_equal(x, y, err_msg=name)
     for name in da.coords:
         np.testing.assert_array_equal(da[name].values, db[name].values, err_msg=name)
-    assert da.attrs == db.attrs
+    drop = set(attrs_but)
+    assert {k: v for k, v in da.attrs.items() if k not in drop} == {
+        k: v for k, v in db.attrs.items() if k not in drop
+    }
 
 
 def test_another_batch_size_gives_the_same_store_to_rounding(spec, reference, tmp_path):
@@ -147,7 +151,21 @@ def test_another_batch_size_gives_the_same_store_to_rounding(spec, reference, tm
     assert rep.computed == 6
     # As tests/test_studies.py compares batch and single runs: relative 1e-9, and 1e-12
     # absolute for rounding-level values (1e-14 N tension shortfalls).
-    _assert_same_store(reference, out, rtol=1e-9, atol=1e-12)
+    _assert_same_store(reference, out, rtol=1e-9, atol=1e-12, attrs_but=["batch_states"])
+    assert open_study(out).attrs["batch_states"] == CHUNK  # recorded
+
+
+def test_a_resume_rolls_out_as_the_run_that_made_the_store(spec, reference, tmp_path):
+    """A store records its batch size, and a resume asking for another takes the store's:
+    half the store made in batches of 4 states (one shard), the rest resumed asking for 2
+    gives the reference bitwise (in batches of 2, a position error differs by 1 ulp: the
+    test above)."""
+    path = tmp_path / "r.zarr"
+    run_study(spec, path, chunk_states=CHUNK, batch_states=BATCH, progress=False, shard=(0, 2))
+    assert chunks_done(path).tolist() == [True, False] * 3
+    rep = run_study(spec, path, chunk_states=CHUNK, batch_states=CHUNK, progress=False)
+    assert rep.computed == 3
+    _assert_same_store(reference, path)
 
 
 def test_progress_is_one_protocol(spec, reference, tmp_path):

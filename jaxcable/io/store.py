@@ -477,7 +477,17 @@ def _open_existing(path: Path, layout: ResultLayout, what: str):
     chunk = tuple(decode_attr(attrs, "chunk_shape"))
     if chunk != layout.plan.chunk:
         layout = dataclasses.replace(layout, plan=Plan(shape=layout.plan.shape, chunk=chunk))
+    # How the run that made the store computed its chunks (a study's rollout batch size): a
+    # resume computes the rest the same way (not part of the fingerprint: the values agree).
+    kept = {k: attrs[k] for k in _RUN_ATTRS if k in attrs and k in layout.attrs}
+    if kept:
+        layout = dataclasses.replace(layout, attrs={**layout.attrs, **kept})
     return group, done_arr, layout
+
+
+#: Attributes of how a store was computed that a resume takes from the store
+#: (:func:`_open_existing`): a failure study's rollout batch size.
+_RUN_ATTRS = ("batch_states",)
 
 
 def _x64_enabled() -> bool:

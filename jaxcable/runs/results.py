@@ -22,6 +22,7 @@ from jaxcable.recovery.rollout import simulate_batch
 from jaxcable.runs.engine import DaskTarget, run_chunks
 from jaxcable.runs.programs import store_for_cache
 from jaxcable.studies.engine import (
+    BATCH_STATES,
     chunks_per_batch,
     in_study_dtype,
     iter_study_chunks,
@@ -78,10 +79,15 @@ class StudyChunks(SweepChunks):
     spec: StudySpec
     batch_states: int | None = None  # states per rollout batch (chunks_per_batch)
 
+    def per_batch(self, layout) -> int:
+        """Chunks per rollout batch: from the store's own ``batch_states`` (the run that made
+        it: a resume rolls out as it did), else this source's."""
+        return chunks_per_batch(layout.plan, layout.attrs.get("batch_states", self.batch_states))
+
     def units(self, layout, todo) -> list[list[int]]:
         """The chunks ``todo`` as the units that are rolled out as one batch each (a Dask task
         each; :func:`~jaxcable.studies.engine.chunks_per_batch`)."""
-        return work_units(layout.plan, todo, chunks_per_batch(layout.plan, self.batch_states))
+        return work_units(layout.plan, todo, self.per_batch(layout))
 
     def iter_chunks(self, layout, todo):
         store = store_for_cache()
@@ -92,7 +98,7 @@ class StudyChunks(SweepChunks):
             list(todo),
             devices=self.devices,
             simulate=simulate,
-            per_batch=chunks_per_batch(layout.plan, self.batch_states),
+            per_batch=self.per_batch(layout),
         )
         for k, region, values in chunks:
             names = chunk_coords(layout, k)
@@ -152,11 +158,15 @@ def run_study(
     each batch sharded over ``devices`` here. ``batch_states``: states per rollout batch
     (default :data:`~jaxcable.studies.engine.BATCH_STATES`): chunks of fewer states are rolled
     out several at a time, a Dask task or a shard's batch each
-    (:func:`~jaxcable.studies.engine.chunks_per_batch`). Every process of one run (workers,
-    shards, a resume) must take the same value for stores that are equal bitwise; another
-    value gives the same store to rounding (XLA compiles each batch shape on its own)."""
+    (:func:`~jaxcable.studies.engine.chunks_per_batch`). The store records it, and a resume
+    or a shard of a store takes the store's value, whatever it is given: another batch size
+    would give the same results to rounding only (XLA compiles each batch shape on its
+    own)."""
     layout = study_layout(spec, chunk_states)
     chunks_per_batch(layout.plan, batch_states)  # a bad value: one error before any work
+    # Recorded in the store: a resume (another process, a shard) takes the store's own.
+    batch = BATCH_STATES if batch_states is None else batch_states
+    layout = dataclasses.replace(layout, attrs={**layout.attrs, "batch_states": batch})
     return run_chunks(
         layout,
         path,
