@@ -478,7 +478,8 @@ def _open_existing(path: Path, layout: ResultLayout, what: str):
     if chunk != layout.plan.chunk:
         layout = dataclasses.replace(layout, plan=Plan(shape=layout.plan.shape, chunk=chunk))
     # How the run that made the store computed its chunks (a study's rollout batch size): a
-    # resume computes the rest the same way (not part of the fingerprint: the values agree).
+    # resume computes the rest the same way (not part of the fingerprint: values agree to
+    # rounding whatever the batch size).
     kept = {k: attrs[k] for k in _RUN_ATTRS if k in attrs and k in layout.attrs}
     if kept:
         layout = dataclasses.replace(layout, attrs={**layout.attrs, **kept})

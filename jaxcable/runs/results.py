@@ -63,11 +63,11 @@ class SweepChunks:
         # Devices stay on the host that made them (a Dask worker uses its own), and JAX arrays
         # travel as NumPy arrays: unpickled in a process that has not yet enabled float64 they
         # would come back as float32.
-        return {**self.__dict__, "spec": _host_arrays(self.spec), "devices": None}
+        return {"spec": _host_arrays(self.spec), "devices": None}
 
     def __setstate__(self, state):
-        for name, value in state.items():
-            object.__setattr__(self, name, value)
+        object.__setattr__(self, "spec", state["spec"])
+        object.__setattr__(self, "devices", None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,12 +77,12 @@ class StudyChunks(SweepChunks):
     (:func:`jaxcable.io.store.chunk_coords`: the states are made chunk by chunk, never whole)."""
 
     spec: StudySpec
-    batch_states: int | None = None  # states per rollout batch (chunks_per_batch)
 
-    def per_batch(self, layout) -> int:
-        """Chunks per rollout batch: from the store's own ``batch_states`` (the run that made
-        it: a resume rolls out as it did), else this source's."""
-        return chunks_per_batch(layout.plan, layout.attrs.get("batch_states", self.batch_states))
+    @staticmethod
+    def per_batch(layout) -> int:
+        """Chunks per rollout batch: the layout's ``batch_states`` (:func:`run_study` records
+        it; a resumed store's layout carries the store's own), else the default."""
+        return chunks_per_batch(layout.plan, layout.attrs.get("batch_states"))
 
     def units(self, layout, todo) -> list[list[int]]:
         """The chunks ``todo`` as the units that are rolled out as one batch each (a Dask task
@@ -163,14 +163,14 @@ def run_study(
     would give the same results to rounding only (XLA compiles each batch shape on its
     own)."""
     layout = study_layout(spec, chunk_states)
-    chunks_per_batch(layout.plan, batch_states)  # a bad value: one error before any work
     # Recorded in the store: a resume (another process, a shard) takes the store's own.
     batch = BATCH_STATES if batch_states is None else batch_states
     layout = dataclasses.replace(layout, attrs={**layout.attrs, "batch_states": batch})
+    StudyChunks.per_batch(layout)  # a bad value: one error before any work
     return run_chunks(
         layout,
         path,
-        StudyChunks(spec, devices, batch_states),
+        StudyChunks(spec, devices),
         what="study",
         overwrite=overwrite,
         progress=progress,

@@ -209,21 +209,21 @@ def iter_study_chunks(
             for p, s in zip(spec.params, first[:n_outer], strict=True)
         }
         planning = spec.planning[first[n_outer].start]
-        parts, rows = [], []
-        for k in unit:
-            region = plan.region(k)
-            states = spec.states.take(np.arange(region[-1].start, region[-1].stop))
-            run = np.flatnonzero(states.in_workspace)
-            parts.append((k, region, states, run))
-            rows.append(run + region[-1].start)
-        rows = np.concatenate(rows)
-        if len(rows) == 0:
-            return parts, None
+        regions = [plan.region(k) for k in unit]
+        # The unit's states, chunk after chunk (made once); the rolled-out ones are the rows
+        # inside the nominal workspace.
+        states = spec.states.take(
+            np.concatenate([np.arange(r[-1].start, r[-1].stop) for r in regions])
+        )
+        run = np.flatnonzero(states.in_workspace)
+        parts = list(zip(unit, regions, strict=True))
+        if len(run) == 0:
+            return parts, states, run, None
         # The states are made (and checked against the workspace) as in float64; only the
         # rollout runs in the study's dtype.
         with study_precision(spec.dtype):
             dtype = jnp.result_type(float)  # float32 under study_precision("float32")
-            cases = spec.states.take(_pad(rows, size)).cases(dtype)
+            cases = states.take(_pad(run, size)).cases(dtype)
             robot = jax.tree_util.tree_map(jnp.asarray, spec.robot_at(values))
             # The planning variant as data: every variant of the study shares one compilation.
             settings = planning_settings(
@@ -231,27 +231,27 @@ def iter_study_chunks(
             )
             robot, settings = in_study_dtype(spec, robot, settings)
             summary = simulate(robot, cases, settings, devices=devices)
-        return parts, summary
+        return parts, states, run, summary
 
     def collect(pending):
-        parts, summary = pending
-        fields = {}
-        if summary is not None:
-            fields = {name: np.asarray(getattr(summary, name)) for name in SUMMARY_FIELDS}
-        at = 0  # the first row of the part's states in the batch
-        for k, region, states, run in parts:
+        parts, states, run, summary = pending
+        # Every metric over the unit's states (fill values where not rolled out), then cut
+        # into its chunks.
+        unit_values = {}
+        for name in METRICS:
+            var = _variable(name, spec.dtype)
+            arr = np.full(states.n, var.fill, var.dtype)
+            if name == "simulated":
+                arr[run] = True
+            elif summary is not None:
+                arr[run] = np.asarray(getattr(summary, name))[: len(run)]
+            unit_values[name] = arr
+        at = 0  # the chunk's first row among the unit's states
+        for k, region in parts:
             shape = tuple(s.stop - s.start for s in region)
-            out = {}
-            for name in METRICS:
-                var = _variable(name, spec.dtype)
-                arr = np.full(states.n, var.fill, var.dtype)
-                if name == "simulated":
-                    arr[run] = True
-                elif fields:
-                    arr[run] = fields[name][at : at + len(run)]
-                out[name] = arr.reshape(shape)
-            at += len(run)
-            yield k, region, out
+            n = region[-1].stop - region[-1].start
+            yield k, region, {m: v[at : at + n].reshape(shape) for m, v in unit_values.items()}
+            at += n
 
     # Two batches in flight (dispatched to the devices, JAX's dispatch being asynchronous)
     # while the caller writes the one before: with one, the devices waited for the writes
