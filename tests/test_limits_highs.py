@@ -144,3 +144,58 @@ def test_general_zonotope_solver_matches_highs_on_small_layouts(broken):
     robot = random_robot(jc.paper_robot, rng)
     r, d, v = random_cases(LAYOUT_BOXES["paper"], 300, rng, moving=True)
     compare(robot, r, d, v, broken, True, method="zonotope")
+
+
+#: The planning variants as data (jaxcable.limits.api.planning_limits): the layouts of every
+#: exact solver (3 and 4 live cables, 5 live by the zonotope, a mask of two broken).
+AS_DATA = {
+    "paper-3live": (jc.paper_robot, "paper", 2),
+    "paper-4live": (jc.paper_robot, "paper", None),
+    "hex6-broken": (hexagon_robot, "hex6", 1),
+    "cube8-2broken": (cube_robot, "cube8", np.arange(8) < 2),
+}
+
+
+@pytest.mark.parametrize("layout", list(AS_DATA))
+def test_limits_with_the_variant_as_data_match_highs(layout):
+    """One program for both variants: the torque rows selected by a traced flag (each replaced
+    by a copy of a tension row where it is off) give HiGHS's optimum with and without them;
+    the iterative method behind a traced flag gives the static method's limits."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxcable.limits.api import limits_kernel, planning_limits
+
+    make, box, broken = AS_DATA[layout]
+    rng = np.random.default_rng(300 + [*AS_DATA].index(layout))
+    robot = random_robot(make, rng)
+    r, d, v = random_cases(LAYOUT_BOXES[box], 150, rng, True)
+    b = None if broken is None else jnp.asarray(broken)
+
+    masked = np.ndim(broken) == 1  # (the iterative method takes no mask: a static False)
+
+    @jax.jit
+    def as_data(actuator, iterative):
+        def one(r_, d_, v_):
+            it = False if masked else iterative
+            return planning_limits(robot, r_, d_, v_, b, actuator=actuator, iterative=it)
+
+        return jax.vmap(one)(r, d, v)
+
+    for actuator in (False, True):
+        lim = as_data(jnp.asarray(actuator), jnp.asarray(False))
+        cases = zip(r, d, v, strict=True)
+        ref = np.array([limits_linprog(robot, *x, broken, actuator) for x in cases])
+        feas = ref[:, 2].astype(bool)
+        assert 0.05 < feas.mean() < 0.95, feas.mean()
+        np.testing.assert_array_equal(np.asarray(lim.feasible), feas)
+        for k in (0, 1):
+            got = np.asarray(lim[k])
+            np.testing.assert_allclose(got[feas], ref[feas, k], rtol=REL_TOL, atol=REL_TOL)
+            assert np.all(np.isnan(got[~feas]))
+    if broken is not None and not masked:  # the iterative method: one broken cable
+        lim = as_data(jnp.asarray(True), jnp.asarray(True))
+        ref = jax.vmap(lambda *x: limits_kernel(robot, *x, broken, method="iterative"))(r, d, v)
+        np.testing.assert_array_equal(np.asarray(lim.feasible), np.asarray(ref.feasible))
+        for got, want in zip(lim[:2], ref[:2], strict=True):
+            np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11)

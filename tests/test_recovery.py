@@ -150,6 +150,8 @@ def test_connecting_lp_matches_highs_feasible_and_infeasible():
     rng = np.random.default_rng(5)
     counts = {"feasible": 0, "infeasible": 0}
     f = jax.jit(connect_lp, static_argnames="actuator")
+    # The planning variant as data: one program, the torque rows selected by a traced flag.
+    g = jax.jit(lambda robot, r, v, act: connect_lp(robot, r, v, SP, 2, actuator=act))
     for i in range(400):
         robot = jc.paper_robot(**CONNECT_ROBOTS[i % 4])
         r = rng.uniform([0.1, 0.1, -0.4], [2.3, 1.5, 0.8])
@@ -158,6 +160,9 @@ def test_connecting_lp_matches_highs_feasible_and_infeasible():
         out = f(robot, jnp.asarray(r), jnp.asarray(v), SP, 2, actuator=act)
         ref = connect_lp_highs(robot, r, v, np.asarray(SP), 2, act)
         assert bool(out.ok) == (ref is not None), (r, v, act)
+        as_data = g(robot, jnp.asarray(r), jnp.asarray(v), jnp.asarray(act))
+        assert bool(as_data.ok) == bool(out.ok)
+        np.testing.assert_allclose(as_data.force, out.force, rtol=1e-10, atol=1e-10)
         if ref is None:
             counts["infeasible"] += 1
             continue

@@ -26,13 +26,18 @@ import numpy as np
 from jaxcable.batching import TILE, tiled_vmap
 from jaxcable.errors import InputError
 from jaxcable.limits.exact import limits_four, limits_three, limits_zonotope
-from jaxcable.limits.iterative import DEFAULT_ITERATIONS, DEFAULT_SHRINK, limits_iterative
+from jaxcable.limits.iterative import (
+    DEFAULT_ITERATIONS,
+    DEFAULT_SHRINK,
+    limits_iterative,
+    refine_iterative,
+)
 from jaxcable.limits.problem import LineProblem, build_problem, is_mask
 from jaxcable.model.robot import CableRobot
 from jaxcable.model.vectors import reduce_last
 from jaxcable.xla import ROLLOUT_OPTIONS, jit_rollout, traced
 
-__all__ = ["Limits", "accel_limits", "limits_kernel", "METHODS", "LineProblem"]
+__all__ = ["Limits", "accel_limits", "limits_kernel", "planning_limits", "METHODS", "LineProblem"]
 
 METHODS = ("exact", "zonotope", "iterative")
 
@@ -64,7 +69,18 @@ def limits_kernel(
     method is then the zonotope one, for every live set in one program) or None (intact). No
     validation of values (see :func:`accel_limits`); jitted, and meant to be called inside the
     caller's ``jax.vmap`` / ``jax.jit``."""
+    p, solver = _problem(robot, r, d, v, broken, method)
+    if method == "iterative":
+        return Limits(*limits_iterative(p, iterations, shrink))
+    return Limits(*solver(p, actuator))
+
+
+def _problem(robot, r, d, v, broken, method):
+    r"""The :class:`LineProblem` of one sample and the exact solver for its live cables (the
+    zonotope one with ``method="zonotope"`` or a mask of broken cables); input errors raised."""
     m = robot.n_cables
+    if method not in METHODS:
+        raise InputError(f"method: expected one of {METHODS}, got {method!r}", field="method")
     if is_mask(broken):
         if method == "iterative":
             raise InputError(
@@ -72,23 +88,59 @@ def limits_kernel(
                 "several; use method='exact'",
                 field="method",
             )
-        return Limits(*limits_zonotope(build_problem(robot, r, d, v, broken), actuator))
+        return build_problem(robot, r, d, v, broken), limits_zonotope
     k = m if broken is None else m - 1
     if k < 3:
         raise InputError(
             f"broken: {m} cables with one broken leave {k} live; the limits need at least 3",
             field="broken",
         )
-    p = build_problem(robot, r, d, v, broken)
-    if method == "iterative":
+    solver = {3: limits_three, 4: limits_four}.get(k, limits_zonotope)
+    if method == "zonotope":
+        solver = limits_zonotope
+    return build_problem(robot, r, d, v, broken), solver
+
+
+def planning_limits(
+    robot: CableRobot,
+    r: jax.Array,
+    d: jax.Array,
+    v: jax.Array,
+    broken: jax.Array | None = None,
+    *,
+    actuator,
+    iterative,
+    iterations: int = DEFAULT_ITERATIONS,
+    shrink: float = DEFAULT_SHRINK,
+) -> Limits:
+    r""":func:`limits_kernel` for the planning variants as data (one sample, inside the
+    rollout's trace): ``actuator`` and ``iterative`` are Python bools or traced boolean
+    scalars shared by the batch (the variant's, :mod:`jaxcable.recovery.rollout`), and the
+    result is :func:`limits_kernel`'s with ``actuator=actuator`` and ``method="exact"``, or
+    with ``method="iterative"`` where ``iterative``.
+
+    One copy of the exact kernel serves every variant: the torque rows are selected as data
+    (:mod:`jaxcable.limits.exact`), and the iterative method's first step, the exact limits
+    without torque rows, is the same kernel with ``actuator`` False; its refinement runs
+    under a ``lax.cond`` on ``iterative``, so only where it applies (the flag is the batch's,
+    not per sample). A planning program held a kernel per variant at every call site before
+    (three copies, ~16 % of the study's rollout program)."""
+    if is_mask(broken) and iterative is not False:
+        raise InputError(
+            "iterative: the iterative method takes one broken cable (an index), not a mask of "
+            "several; plan with the exact method",
+            field="iterative",
+        )
+    p, solver = _problem(robot, r, d, v, broken, "iterative" if iterative is True else "exact")
+    if iterative is False:
+        return Limits(*solver(p, actuator))
+    if iterative is True:
         return Limits(*limits_iterative(p, iterations, shrink))
-    if method == "exact" and k == 3:
-        return Limits(*limits_three(p, actuator))
-    if method == "exact" and k == 4:
-        return Limits(*limits_four(p, actuator))
-    if method in ("exact", "zonotope"):
-        return Limits(*limits_zonotope(p, actuator))
-    raise InputError(f"method: expected one of {METHODS}, got {method!r}", field="method")
+    start = solver(p, jnp.logical_and(actuator, jnp.logical_not(iterative)))
+    out = jax.lax.cond(
+        iterative, lambda x: refine_iterative(p, x, iterations, shrink), lambda x: x, start
+    )
+    return Limits(*out)
 
 
 @partial(

@@ -29,6 +29,12 @@ rounding); a row with zero slope must hold exactly.
 
 Gradients: the result is a root ``-c_0 / c_1`` of one active row, a smooth function of every
 input away from active-set changes (where it has a kink and the gradient is one-sided).
+
+``actuator``: a Python bool (the torque rows in or out of the program), or a traced boolean
+scalar shared by the batch (the planning variant as data, :func:`jaxcable.limits.api.
+planning_limits`): then the torque rows are in the program, and where ``actuator`` is False
+each is replaced by a copy of a tension row (a duplicate row moves neither end of the interval
+nor the rounding scales), so that one program holds both variants' LPs for the price of one.
 """
 
 from __future__ import annotations
@@ -38,9 +44,26 @@ from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxcable.limits.problem import LineProblem, stacked
 from jaxcable.model.vectors import chain, cross3, dot3, reduce_last, vcross, vdot
+
+
+def actuator_flag(actuator) -> bool | None:
+    r"""``actuator`` as a Python bool, or None where it is data (a traced or array boolean:
+    the rows of both variants are built and selected, see the module docstring)."""
+    if isinstance(actuator, (bool, np.bool_)):
+        return bool(actuator)
+    return None
+
+
+def pick_actuator(actuator, on, off):
+    r"""``on`` where the actuator rows apply (static True, or data True), else ``off``."""
+    flag = actuator_flag(actuator)
+    if flag is not None:
+        return on if flag else off
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(actuator, a, b), on, off)
 
 
 def _feas_rtol(dtype) -> float:
@@ -159,8 +182,9 @@ def _torque_bounds(p: LineProblem, l: int) -> tuple[jax.Array, jax.Array, jax.Ar
     return big_p, big_q, -p.e[l] / p.rho[l]
 
 
-def limits_three(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Array, jax.Array]:
-    r"""Exact limits with exactly three live cables (closed form, see module docstring).
+def limits_three(p: LineProblem, actuator) -> tuple[jax.Array, jax.Array, jax.Array]:
+    r"""Exact limits with exactly three live cables (closed form, see module docstring);
+    ``actuator``: a bool or a traced boolean (module docstring).
 
     Returns ``(a_min, a_max, feasible)`` with NaN limits where infeasible. Poses where the
     three live cables are coplanar (``|det S| <= 1e3 eps``) are infeasible.
@@ -175,20 +199,24 @@ def limits_three(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Array, 
     for l in range(3):
         t0 = -p.mass * vdot(cof[l], p.gravity) / det
         t1 = p.mass * vdot(cof[l], p.d) / det
-        c0 += [t0 - p.tau_min[l], p.tau_max[l] - t0]
-        c1 += [t1, -t1]
-        if actuator:
+        tension = ([t0 - p.tau_min[l], p.tau_max[l] - t0], [t1, -t1])
+        c0 += tension[0]
+        c1 += tension[1]
+        if actuator_flag(actuator) is not False:
             # c(a) = -rho (t0 + t1 a) - e a - kappa, rows c - c_min >= 0 and c_max - c >= 0.
             ca0 = -p.rho[l] * t0 - p.kappa[l]
             ca1 = -p.rho[l] * t1 - p.e[l]
-            c0 += [ca0 - p.c_min[l], p.c_max[l] - ca0]
-            c1 += [ca1, -ca1]
+            rows = ([ca0 - p.c_min[l], p.c_max[l] - ca0], [ca1, -ca1])
+            torque = pick_actuator(actuator, rows, tension)
+            c0 += torque[0]
+            c1 += torque[1]
     lower, upper, ok = interval_from_rows(c0, c1)
     return _finish(lower, upper, ok & regular & p.valid)
 
 
-def limits_four(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Array, jax.Array]:
-    r"""Exact limits with exactly four live cables (one-dimensional tension null space).
+def limits_four(p: LineProblem, actuator) -> tuple[jax.Array, jax.Array, jax.Array]:
+    r"""Exact limits with exactly four live cables (one-dimensional tension null space);
+    ``actuator``: a bool or a traced boolean (module docstring).
 
     ``S`` (3 x 4) has the null vector ``n_l = (-1)^l det(S without column l)`` (Cramer), so
     every solution of ``S tau = m (a d - g)`` is ``tau = t_0 + t_1 a + lambda n`` with the
@@ -227,17 +255,20 @@ def limits_four(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Array, j
         a_rows = [(t0[l] - p.tau_min[l], t1[l])]
         b_rows = [(p.tau_max[l] - t0[l], -t1[l])]
         own.append((p.tau_max[l] - p.tau_min[l], jnp.zeros_like(t1[l])))
-        if actuator:
+        if actuator_flag(actuator) is not False:
             big_p, big_q, q = _torque_bounds(p, l)
-            a_rows.append((t0[l] - big_p, t1[l] - q))
-            b_rows.append((big_q - t0[l], q - t1[l]))
+            # (Traced ``actuator``: where it is False, copies of the tension rows.)
+            a_rows.append(pick_actuator(actuator, (t0[l] - big_p, t1[l] - q), a_rows[0]))
+            b_rows.append(pick_actuator(actuator, (big_q - t0[l], q - t1[l]), b_rows[0]))
             # Written directly: left as combinations the t_l terms would cancel only to
             # rounding (FMA contraction), and that corrupted reverse-mode gradients under jit.
-            own += [
+            own_torque = [
                 (big_q - big_p, jnp.zeros_like(q)),
                 (big_q - p.tau_min[l], q),
                 (p.tau_max[l] - big_p, -q),
             ]
+            box = own[-1]
+            own += [pick_actuator(actuator, x, box) for x in own_torque]
         pos = n[l] >= 0
         pick = jax.tree_util.tree_map
         low.append(pick(lambda x, y, pos=pos: jnp.where(pos, x, y), a_rows, b_rows))
@@ -311,8 +342,9 @@ def _pieces(p: LineProblem) -> tuple[jax.Array, ...]:
     return lo0, lo1, hi0, hi1
 
 
-def limits_zonotope(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Array, jax.Array]:
-    r"""Exact limits for any number ``k >= 3`` of live cables (zonotope slabs, see module).
+def limits_zonotope(p: LineProblem, actuator) -> tuple[jax.Array, jax.Array, jax.Array]:
+    r"""Exact limits for any number ``k >= 3`` of live cables (zonotope slabs, see module);
+    ``actuator``: a bool or a traced boolean (module docstring).
 
     Every row (slab side or ``hi_l - lo_l >= 0``) is concave in ``a`` (``hi`` is concave,
     ``lo`` convex), so its feasible set is the intersection of the half-lines of the affine
@@ -334,11 +366,13 @@ def limits_zonotope(p: LineProblem, actuator: bool) -> tuple[jax.Array, jax.Arra
     np0 = -p.mass * dot3(normals, p.gravity)  # n . p(a) = np0 + np1 a,  p(a) = m (a d - g)
     np1 = p.mass * dot3(normals, p.d)
 
-    if actuator:
-        lo0, lo1, hi0, hi1 = _pieces(p)
-    else:
-        lo0, hi0 = p.tau_min[None, :], p.tau_max[None, :]
-        lo1 = hi1 = jnp.zeros_like(lo0)
+    lo0, hi0 = p.tau_min[None, :], p.tau_max[None, :]
+    lo1 = hi1 = jnp.zeros_like(lo0)
+    if actuator_flag(actuator) is not False:
+        pieces = _pieces(p)
+        # (Traced ``actuator``: where it is False, the tension box on every piece.)
+        off = tuple(jnp.broadcast_to(x, pieces[0].shape) for x in (lo0, lo1, hi0, hi1))
+        lo0, lo1, hi0, hi1 = pick_actuator(actuator, pieces, off)
 
     # Both sides of the slab normal to n: with the box's centre c_l = (lo_l + hi_l) / 2 and
     # half-width h_l = (hi_l - lo_l) / 2, sum_l max(sigma lo, sigma hi) - n . p = H + M and

@@ -87,7 +87,19 @@ def limits_iterative(
     """
     k = len(p.u)
     solver = {3: limits_three, 4: limits_four}.get(k, limits_zonotope)
-    a0_min, a0_max, ok0 = solver(p, actuator=False)
+    return refine_iterative(p, solver(p, actuator=False), iterations, shrink)
+
+
+def refine_iterative(
+    p: LineProblem,
+    start: tuple[jax.Array, jax.Array, jax.Array],
+    iterations: int = DEFAULT_ITERATIONS,
+    shrink: float = DEFAULT_SHRINK,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    r"""Steps 2-3 of the module docstring from ``start``, the exact limits without torque rows
+    ``(A_0, B_0, feasible)`` of step 1 (:func:`limits_iterative` computes them; the planning
+    variants as data share them with the exact method's kernel)."""
+    a0_min, a0_max, ok0 = start
     p = stacked(p)
     a0_min = jnp.where(ok0, a0_min, 0.0)
     a0_max = jnp.where(ok0, a0_max, 0.0)

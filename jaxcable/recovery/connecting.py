@@ -35,7 +35,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxcable.errors import InputError
-from jaxcable.limits.api import limits_kernel
+from jaxcable.limits.api import Limits, planning_limits
+from jaxcable.limits.exact import actuator_flag, pick_actuator
 from jaxcable.model.robot import CableRobot, motor_speed, speed_torque_bounds
 from jaxcable.model.vectors import cross3, mdot, safe_sqrt, solve3
 
@@ -124,8 +125,10 @@ def _tensions(u, rhs):
     return solve3(u.T, rhs)
 
 
-def connect_lp(robot: CableRobot, r, v, sp, broken, *, actuator: bool = True) -> Connect:
-    r"""The connecting-path LP (eq. 18, our reading) at one state; see the module docstring."""
+def connect_lp(robot: CableRobot, r, v, sp, broken, *, actuator=True) -> Connect:
+    r"""The connecting-path LP (eq. 18, our reading) at one state; see the module docstring.
+    ``actuator``: a bool, or a traced boolean shared by the batch (the planning variant as
+    data; :mod:`jaxcable.limits.exact`)."""
     d, y, _, _ = moving_frame(r, v, sp)
     idx, u, par, k, kappa = _live_data(robot, r, v, broken)
     mg = robot.mass * robot.gravity
@@ -136,12 +139,15 @@ def connect_lp(robot: CableRobot, r, v, sp, broken, *, actuator: bool = True) ->
         (td, ty, par["tau_max"] - tg),
         (-td, -ty, tg - par["tau_min"]),
     ]
-    if actuator:
+    if actuator_flag(actuator) is not False:
         # c = -(k/m) u.f - kappa - rho tau, affine in (p, q).
         cp = -(k / robot.mass) * ud - par["rho"] * td
         cq = -(k / robot.mass) * uy - par["rho"] * ty
         c0 = -kappa - par["rho"] * tg
-        rows += [(cp, cq, par["c_max"] - c0), (-cp, -cq, c0 - par["c_min"])]
+        torque = [(cp, cq, par["c_max"] - c0), (-cp, -cq, c0 - par["c_min"])]
+        # A traced ``actuator`` (the planning variant as data): where False, copies of the
+        # tension rows, which move no vertex's score (the same rows as without).
+        rows += pick_actuator(actuator, torque, list(rows))
     alpha = jnp.concatenate([x[0] for x in rows] + [jnp.array([-1.0], r.dtype)])
     beta = jnp.concatenate([x[1] for x in rows] + [jnp.array([0.0], r.dtype)])
     gamma = jnp.concatenate([x[2] for x in rows] + [jnp.array([0.0], r.dtype)])
@@ -173,7 +179,7 @@ def connect_lp(robot: CableRobot, r, v, sp, broken, *, actuator: bool = True) ->
 
 
 def connect_iterative(
-    robot: CableRobot, r, v, sp, broken, *, angles: int = 7, actuator: bool = True
+    robot: CableRobot, r, v, sp, broken, *, angles: int = 7, actuator=True
 ) -> Connect:
     r"""The paper's real-time connecting path (section 3.1.2); see the module docstring.
 
@@ -187,8 +193,13 @@ def connect_iterative(
     phi = (jnp.pi / 2) * (1.0 - jnp.arange(angles, dtype=r.dtype) / (angles - 1))
     dirs = jnp.cos(phi)[:, None] * d[None, :] - jnp.sin(phi)[:, None] * y[None, :]
     b = jnp.asarray(broken)
-    fast = jax.vmap(lambda dd: limits_kernel(robot, r, dd, v, b, actuator=False))(dirs)
-    exact = jax.vmap(lambda dd: limits_kernel(robot, r, dd, v, b, actuator=True))(dirs)
+    # The fast WEC (no torque rows) and the exact limits along every direction, in one vmapped
+    # call of one kernel: the torque rows as data (jaxcable.limits.exact), not two copies.
+    with_rows = jnp.repeat(jnp.array([False, True]), angles)
+    both = jax.vmap(
+        lambda act, dd: planning_limits(robot, r, dd, v, b, actuator=act, iterative=False)
+    )(with_rows, jnp.concatenate([dirs, dirs]))
+    fast, exact = (Limits(*(x[i * angles : (i + 1) * angles] for x in both)) for i in (0, 1))
     mg = robot.mass * robot.gravity
     a = jnp.where(fast.feasible, fast.a_max, 0.0)
     force = robot.mass * a[:, None] * dirs
@@ -197,7 +208,7 @@ def connect_iterative(
     tol = 1e-9 * (1.0 + jnp.abs(par["c_min"]))
     lo_c, hi_c = (par["c_min"] - tol)[None, :], (par["c_max"] + tol)[None, :]
     torque_ok = jnp.all((c >= lo_c) & (c <= hi_c), axis=1)
-    passed = fast.feasible & (fast.a_max > 0) & (torque_ok if actuator else True)
+    passed = fast.feasible & (fast.a_max > 0) & pick_actuator(actuator, torque_ok, True)
     first = jnp.argmax(passed)
     found = jnp.any(passed)
     # Fallback: the torque-aware largest force along the first direction that has one. It

@@ -72,7 +72,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxcable.batching import default_block, masked_map
-from jaxcable.limits.api import limits_kernel
+from jaxcable.limits.api import planning_limits
 from jaxcable.model.kinematics import direct_kinematics, unit_vectors
 from jaxcable.model.robot import CableRobot, check_two_broken, motor_speed, torque_bounds
 from jaxcable.model.vectors import (
@@ -331,20 +331,31 @@ def _velocity(robot, r, omega, alive):
     return solve3(weighted_gram(alive, u), -vecmat(robot.rho * omega * alive, u))
 
 
-def _limits_fn(robot, broken, settings):
-    def with_(actuator, method):
-        def lim(r, d, v):
-            out = limits_kernel(robot, r, d, v, broken, actuator=actuator, method=method)
-            return out.a_min, out.a_max
-
-        return lim
-
+def _variant_flag(settings, fn):
+    r"""``fn(variant's fields)`` for the planning variant: a Python bool for a static variant or
+    where every variant of the study agrees, else the traced boolean of ``settings.variant``
+    (the variant as data: shared by the batch)."""
     if settings.variant is None:
-        return with_(settings.actuator, settings.limits_method)
-    branches = [
-        with_(PLANNING[p]["actuator"], PLANNING[p]["limits_method"]) for p in settings.variants
-    ]
-    return lambda r, d, v: jax.lax.switch(settings.variant, branches, r, d, v)
+        return bool(fn(dict(actuator=settings.actuator, limits_method=settings.limits_method)))
+    table = [bool(fn(PLANNING[p])) for p in settings.variants]
+    if len(set(table)) == 1:
+        return table[0]
+    return jnp.asarray(table)[settings.variant]
+
+
+def _limits_fn(robot, broken, settings):
+    r"""``(r, d, v) -> (a_min, a_max)`` of the planning variant: one copy of the kernel for
+    every variant, the variant's actuator rows and method as data
+    (:func:`jaxcable.limits.api.planning_limits`; a ``lax.switch`` over the variants held three
+    copies at each of the planner's call sites)."""
+    actuator = _variant_flag(settings, lambda f: f["actuator"])
+    iterative = _variant_flag(settings, lambda f: f["limits_method"] == "iterative")
+
+    def lim(r, d, v):
+        out = planning_limits(robot, r, d, v, broken, actuator=actuator, iterative=iterative)
+        return out.a_min, out.a_max
+
+    return lim
 
 
 def _connect_fn(robot, settings):
@@ -364,9 +375,19 @@ def _connect_fn(robot, settings):
 
     if settings.variant is None:
         return with_(settings.connect, settings.actuator)
-    # The planning variant as data: the batch shares one index, so only its branch runs.
-    branches = [with_(PLANNING[p]["connect"], PLANNING[p]["actuator"]) for p in settings.variants]
-    return lambda *a: jax.lax.switch(settings.variant, branches, *a)
+    # The planning variant as data: the batch shares one index, so only its branch runs. One
+    # branch per connecting method, the actuator rows as data in it (the general LP of more
+    # than three live cables takes them static: one branch per variant there).
+    names = settings.variants
+    actuator = _variant_flag(settings, lambda f: f["actuator"])
+    data = not isinstance(actuator, bool) and m <= 4
+    keys = [(PLANNING[p]["connect"], None if data else PLANNING[p]["actuator"]) for p in names]
+    unique = list(dict.fromkeys(keys))  # ordered
+    branches = [with_(c, actuator if act is None else act) for c, act in unique]
+    if len(branches) == 1:
+        return branches[0]
+    index = jnp.asarray([unique.index(key) for key in keys], jnp.int32)[settings.variant]
+    return lambda *a: jax.lax.switch(index, branches, *a)
 
 
 def nominal_state(robot: CableRobot, case: FailureCase, l0, t) -> PlantState:
