@@ -83,7 +83,9 @@ def test_stored_programs_give_simulate_batch_bitwise(batch, tmp_path):
     ):
         hint.write_text(text)
         assert ProgramStore(tmp_path).expect("study", "a file's digest") is False, text
-    # A damaged file is exported again (and replaced).
+    # A damaged file is exported again (and replaced), once its compiled executable is gone
+    # too (while it is kept, the executable answers: below).
+    shutil.rmtree(tmp_path / "exe", ignore_errors=True)
     files[0].write_bytes(b"not a program")
     third = ProgramStore(tmp_path)
     _equal(third.simulate_batch(*batch), ref)
@@ -215,6 +217,66 @@ def test_kept_limits_programs_are_the_plain_call_bitwise(tmp_path):
     # Without a keeper nothing goes through a store.
     jc.accel_limits(robot, r, d, v, broken=2)
     assert (second.exported, second.loaded) == (0, 2)
+
+
+@pytest.fixture
+def fresh_xla_cache(tmp_path):
+    """An empty compilation cache of its own for one test (every program compiled there is
+    compiled, then answered by the cache), the session's restored after it."""
+    from jax._src import compilation_cache
+
+    before = jax.config.jax_compilation_cache_dir
+    min_time = jax.config.jax_persistent_cache_min_compile_time_secs
+    compilation_cache.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path / "xla"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    yield
+    compilation_cache.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", before)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_time)
+
+
+def test_compiled_executables_are_kept_and_a_broken_one_is_replaced(tmp_path, fresh_xla_cache):
+    from jax import export
+
+    from jaxcable import xla
+
+    robot = jc.paper_robot()
+    r, d, v = _limits_args(n=48, seed=3)
+    ref = jc.accel_limits(robot, r, d, v, broken=1)
+    folder = tmp_path / "programs"
+    first = ProgramStore(folder)
+    with xla.keeping_programs(first):  # exported, compiled here: its executable is kept
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)
+    assert (first.exported, first.loaded) == (1, 0)
+    (exe,) = (folder / "exe").glob("*.pkl")
+    (program,) = folder.glob("*.bin")
+    assert exe.name.startswith(program.stem) and exe.stat().st_size > program.stat().st_size
+    second = ProgramStore(folder)
+    with xla.keeping_programs(second):  # the executable, not the exported program
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)
+    assert (second.exported, second.loaded) == (0, 1)
+    program.write_bytes(b"not a program")  # not read while the executable answers
+    with xla.keeping_programs(ProgramStore(folder)):
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)
+    # An executable that JAX's compilation cache answered is not written: serialized again it
+    # lacks its kernels (jaxlib 0.10: it loads, then fails when run with NOT_FOUND).
+    exe.unlink()
+    fourth = ProgramStore(folder)
+    with xla.keeping_programs(fourth):  # the damaged program exported again, the cache answers
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)
+    assert (fourth.exported, fourth.loaded) == (1, 0) and not exe.exists()
+    # Written anyway, it fails at its first call, and the program is compiled again instead.
+    exp = export.deserialize(bytearray(program.read_bytes()))
+    compiled, _, fresh = programs.compile_exported(exp, jax.local_devices()[:1])
+    assert fresh is False  # the cache answered
+    programs.keep_executable(exe, compiled)
+    assert exe.exists()
+    third = ProgramStore(folder)
+    with xla.keeping_programs(third):
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)  # and after
+    assert not exe.exists()  # dropped: it failed (our own file)
 
 
 class _Unregistered(NamedTuple):  # an output type the exported form cannot name

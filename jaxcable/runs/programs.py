@@ -18,7 +18,19 @@ that exports it, so a cold and a warm run compute the same program (the tests ch
 equals :func:`jaxcable.recovery.rollout.simulate_batch` bitwise). A file that cannot be read
 is exported again; a batch whose program cannot be exported runs as before.
 
-Loading a kept program is itself ~2-3 s for the study's rollout (XLA rebuilding its ~50,000
+Beside each program the store keeps its compiled executable (``exe/<key>-<host>.pkl``,
+:mod:`jax.experimental.serialize_executable`), written by the process that compiled it, so
+that a later process skips the lowering and JAX's compilation-cache lookup too (~0.4 s of
+the study's rollout, most of it Python holding the GIL while the main thread reads the study).
+Only an executable that this process compiled itself is written (an executable that JAX's
+compilation cache loaded serializes without its kernels: measured, it fails when run with
+``NOT_FOUND: Function ... not found``), detected by the cache's hit event in the compiling
+thread. ``<host>`` names the machine's architecture and CPU flags and ``XLA_FLAGS``, so a
+cache folder shared by unlike machines never runs another's code. A loaded executable's
+first call is awaited and checked; one that fails, or cannot be read, is replaced by the
+program's compilation as before.
+
+Loading a kept program is itself ~1.5-3 s for the study's rollout (XLA rebuilding its ~50,000
 instructions, not the file's size), so a process that knows what it will run loads it ahead,
 in a background thread, while it does other work (:meth:`ProgramStore.expect`): the command
 line names its run (the study file's bytes, the overrides and options) before it reads the
@@ -44,13 +56,17 @@ import functools
 import hashlib
 import json
 import os
+import pickle
+import platform
 import tempfile
+import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
 
 import jax
 from jax import export
+from jax.experimental import serialize_executable
 
 from jaxcable.limits import Limits
 from jaxcable.recovery.metrics import Summary
@@ -65,6 +81,20 @@ FOLDER = "jaxcable-programs"
 # The output types of the kept programs, for their exported form (a program whose output
 # tree holds another type is not kept: it runs as the plain call).
 export.register_namedtuple_serialization(Limits, serialized_name="jaxcable.limits.Limits")
+
+#: The format of a kept executable's file (changed: the file is ignored and written again).
+EXE_FORMAT = "jaxcable-executable/1"
+#: JAX's event for an executable loaded from its persistent compilation cache.
+_CACHE_HIT = "/jax/compilation_cache/cache_hits"
+_hits = threading.local()  # the count of that event in each thread
+
+
+def _on_event(event: str, **_) -> None:
+    if event == _CACHE_HIT:
+        _hits.count = getattr(_hits, "count", 0) + 1
+
+
+jax.monitoring.register_event_listener(_on_event)
 
 #: JAX settings that change what a trace gives (part of a program's key).
 _TRACE_SETTINGS = (
@@ -84,6 +114,20 @@ def _source_digest() -> str:
         h.update(str(path.relative_to(root)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()
+
+
+@functools.cache
+def host_digest() -> str:
+    r"""What a compiled executable depends on beyond its program's key: the machine's
+    architecture and CPU flags (XLA:CPU compiles for the host's features) and ``XLA_FLAGS``."""
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        pass
+    parts = [platform.machine(), platform.processor(), flags, os.environ.get("XLA_FLAGS", "")]
+    return hashlib.sha256(json.dumps(parts).encode()).hexdigest()[:16]
 
 
 def _version(name: str) -> str:
@@ -150,7 +194,8 @@ class ProgramStore:
         if key in self._calls or not ids or any(i not in by_id for i in ids) or not path.is_file():
             return False
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxcable-program")
-        self._calls[key] = pool.submit(_load_ahead, path, [by_id[i] for i in ids], x64)
+        devices = [by_id[i] for i in ids]
+        self._calls[key] = pool.submit(_load_ahead, path, self._executable(key), devices, x64)
         pool.shutdown(wait=False)  # the thread ends with its one task
         return True
 
@@ -226,9 +271,26 @@ class ProgramStore:
             pass
         _write(hint, json.dumps(record).encode())
 
+    def _executable(self, key) -> Path:
+        """Where the compiled executable of the program ``key`` is kept (module docstring)."""
+        return self.folder / "exe" / f"{key}-{host_digest()}.pkl"
+
     def _program(self, key, exported, devices):
-        """The compiled call of the program ``key``: read from the folder, or ``exported()``
-        (the traced program) written there; False where it cannot be exported."""
+        """The compiled call of the program ``key``: its kept executable, else its exported
+        program read from the folder, or ``exported()`` (the traced program) written there;
+        False where it cannot be exported."""
+        exe = self._executable(key)
+
+        def compiled():
+            return self._compiled_program(key, exported, devices, exe)
+
+        call = _load_executable(exe, devices, compiled)
+        if call is not None:
+            self.loaded += 1
+            return call
+        return compiled()
+
+    def _compiled_program(self, key, exported, devices, exe):
         path = self.folder / f"{key}.bin"
         exp = None
         try:
@@ -246,7 +308,7 @@ class ProgramStore:
                 return False
             _write(path, data)
             self.exported += 1
-        return _compiled(exp, devices)
+        return _compiled(exp, devices, exe)
 
 
 def _x64() -> bool:
@@ -261,17 +323,38 @@ def _result(future: Future):
         return None
 
 
-def _load_ahead(path: Path, devices, x64: bool):
-    """The compiled call of the program kept at ``path`` (the body of :meth:`expect`'s
-    thread; JAX's settings are per thread, so the run's ``jax_enable_x64`` is set here)."""
+def _load_ahead(path: Path, exe: Path, devices, x64: bool):
+    """The compiled call of the program kept at ``path`` (its executable ``exe`` if kept; the
+    body of :meth:`expect`'s thread; JAX's settings are per thread, so the run's
+    ``jax_enable_x64`` is set here)."""
     with jax.enable_x64(x64):
-        return _compiled(export.deserialize(bytearray(path.read_bytes())), devices)
+
+        def compiled():
+            with jax.enable_x64(x64):
+                return _compiled(export.deserialize(bytearray(path.read_bytes())), devices, exe)
+
+        call = _load_executable(exe, devices, compiled)
+        return compiled() if call is None else call
 
 
-def _compiled(exp, devices):
+def _compiled(exp, devices, exe: Path | None = None):
     """``exp`` compiled ahead of its call for ``devices`` (one: the batch's device; several:
     the mesh of :func:`~jaxcable.recovery.rollout.batch_program`), as a call of the flat
-    leaves. The compilation cache answers a program compiled before."""
+    leaves. The compilation cache answers a program compiled before; an executable this
+    thread compiled itself is kept at ``exe`` (module docstring)."""
+    compiled, shardings, fresh = compile_exported(exp, devices)
+    if exe is not None and fresh:
+        keep_executable(exe, compiled)
+
+    def call(xs):
+        return compiled(*jax.device_put(list(xs), list(shardings)))  # one batched transfer
+
+    return call
+
+
+def compile_exported(exp, devices):
+    """``(compiled, input shardings, fresh)`` of :func:`_compiled`: ``fresh`` is whether this
+    thread compiled it (JAX's compilation cache did not answer)."""
     from jax.sharding import SingleDeviceSharding
 
     from jaxcable.parallel import batch_mesh
@@ -285,10 +368,56 @@ def _compiled(exp, devices):
         for a, s in zip(exp.in_avals, shardings, strict=True)
     ]
     run = jax.jit(exp.call, compiler_options=dict(ROLLOUT_OPTIONS) or None)
+    hits = getattr(_hits, "count", 0)
     compiled = run.lower(*specs).compile()
+    return compiled, shardings, getattr(_hits, "count", 0) == hits
+
+
+def keep_executable(exe: Path, compiled) -> None:
+    """Write ``compiled`` (compiled by this process) to ``exe``; nothing where it cannot be
+    serialized."""
+    try:
+        data, in_tree, out_tree = serialize_executable.serialize(compiled)
+        payload = pickle.dumps((EXE_FORMAT, data, in_tree, out_tree))
+    except Exception:  # noqa: BLE001 - not serializable here: the program is compiled again
+        return
+    _write(exe, payload)
+
+
+def _load_executable(exe: Path, devices, compiled):
+    """The call of the executable kept at ``exe`` for ``devices``, or None where there is none
+    or it cannot be loaded. Its first call is awaited: where it fails (an executable that
+    loads but cannot run), the file is dropped and ``compiled()`` (the program's compilation)
+    answers that call and the later ones."""
+    try:
+        fmt, data, in_tree, out_tree = pickle.loads(exe.read_bytes())
+        if fmt != EXE_FORMAT:
+            return None
+        loaded = serialize_executable.deserialize_and_load(
+            data, in_tree, out_tree, execution_devices=list(devices)
+        )
+        shardings = list(loaded.input_shardings[0])
+    except FileNotFoundError:
+        return None
+    except Exception:  # noqa: BLE001 - a damaged, foreign or stale file: compiled again
+        return None
+    state: dict = {}
+    lock = threading.Lock()
 
     def call(xs):
-        return compiled(*jax.device_put(list(xs), list(shardings)))  # one batched transfer
+        with lock:
+            run = state.get("call")
+            if run is None:
+                try:
+                    out = loaded(*jax.device_put(list(xs), list(shardings)))
+                    jax.block_until_ready(out)
+                except jax.errors.JaxRuntimeError:
+                    exe.unlink(missing_ok=True)  # our own file: it is written again
+                    state["call"] = compiled()
+                    return state["call"](xs)
+                state["call"] = lambda xs_: loaded(*jax.device_put(list(xs_), list(shardings)))
+                return out
+        return run(xs)
 
     return call
 
