@@ -178,6 +178,19 @@ def connect_lp(robot: CableRobot, r, v, sp, broken, *, actuator=True) -> Connect
     )
 
 
+@jax.jit
+def _fast_and_exact(robot, r, dirs, v, broken) -> tuple[Limits, Limits]:
+    r"""The fast WEC (no torque rows) and the exact limits along every direction of ``dirs``, in
+    one vmapped call of one kernel: the torque rows as data (:mod:`jaxcable.limits.exact`), not
+    two copies of the kernel. (Jitted: an eager call compiles once.)"""
+    n = dirs.shape[0]
+    with_rows = jnp.repeat(jnp.array([False, True]), n)
+    both = jax.vmap(
+        lambda act, dd: planning_limits(robot, r, dd, v, broken, actuator=act, iterative=False)
+    )(with_rows, jnp.concatenate([dirs, dirs]))
+    return tuple(Limits(*(x[i * n : (i + 1) * n] for x in both)) for i in (0, 1))
+
+
 def connect_iterative(
     robot: CableRobot, r, v, sp, broken, *, angles: int = 7, actuator=True
 ) -> Connect:
@@ -192,14 +205,7 @@ def connect_iterative(
     idx, u, par, k, kappa = _live_data(robot, r, v, broken)
     phi = (jnp.pi / 2) * (1.0 - jnp.arange(angles, dtype=r.dtype) / (angles - 1))
     dirs = jnp.cos(phi)[:, None] * d[None, :] - jnp.sin(phi)[:, None] * y[None, :]
-    b = jnp.asarray(broken)
-    # The fast WEC (no torque rows) and the exact limits along every direction, in one vmapped
-    # call of one kernel: the torque rows as data (jaxcable.limits.exact), not two copies.
-    with_rows = jnp.repeat(jnp.array([False, True]), angles)
-    both = jax.vmap(
-        lambda act, dd: planning_limits(robot, r, dd, v, b, actuator=act, iterative=False)
-    )(with_rows, jnp.concatenate([dirs, dirs]))
-    fast, exact = (Limits(*(x[i * angles : (i + 1) * angles] for x in both)) for i in (0, 1))
+    fast, exact = _fast_and_exact(robot, r, dirs, v, jnp.asarray(broken))
     mg = robot.mass * robot.gravity
     a = jnp.where(fast.feasible, fast.a_max, 0.0)
     force = robot.mass * a[:, None] * dirs
