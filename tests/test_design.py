@@ -74,18 +74,24 @@ def tune_spec():
 
 
 def test_recovery_objective_gradient_matches_finite_differences(tune_spec):
+    from jaxcable import xla
+    from jaxcable.runs.programs import store_for_cache
+
     spec = tune_spec
     vg = value_and_grad(spec)
 
     def f(x):  # the objective's value, from the same compiled program
         return vg(jnp.asarray(x))[0]
 
-    for x in (spec.space.initial, np.array([0.8, 0.7, 0.35])):
-        g = vg(jnp.asarray(x))[1]
-        fd = _fd(f, x, 1e-6)
-        # A cut gradient path (stop_gradient, a constant) gives 0 here, not the FD.
-        assert np.all(np.abs(fd) > 1e-3), fd
-        np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-4)
+    # Through the session's program store, as the command line runs it: the tuning command
+    # below then loads this compiled derivative instead of compiling it again (~65 s).
+    with xla.keeping_programs(store_for_cache()):
+        for x in (spec.space.initial, np.array([0.8, 0.7, 0.35])):
+            g = vg(jnp.asarray(x))[1]
+            fd = _fd(f, x, 1e-6)
+            # A cut gradient path (stop_gradient, a constant) gives 0 here, not the FD.
+            assert np.all(np.abs(fd) > 1e-3), fd
+            np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-4)
     # The actuator floats' derivatives: tests/test_design.py::test_sensitivity_cli (the
     # recovery cost's elasticities w.r.t. rho and c_max against central differences).
 

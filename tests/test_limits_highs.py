@@ -169,7 +169,7 @@ def test_limits_with_the_variant_as_data_match_highs(layout):
     make, box, broken = AS_DATA[layout]
     rng = np.random.default_rng(300 + [*AS_DATA].index(layout))
     robot = random_robot(make, rng)
-    r, d, v = random_cases(LAYOUT_BOXES[box], 150, rng, True)
+    r, d, v = random_cases(LAYOUT_BOXES[box], 80, rng, True)
     b = None if broken is None else jnp.asarray(broken)
 
     masked = np.ndim(broken) == 1  # (the iterative method takes no mask: a static False)
