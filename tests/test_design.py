@@ -73,10 +73,16 @@ def tune_spec():
     return load_tune(TUNE, [*SMALL, "optimizer.maxiter=2"])
 
 
-def test_recovery_objective_gradient_matches_finite_differences(tune_spec):
+def _kept():
+    """The session's program store installed, as the command line installs it: the tests of
+    this module share one compiled derivative (and load it, not compile it again)."""
     from jaxcable import xla
     from jaxcable.runs.programs import store_for_cache
 
+    return xla.keeping_programs(store_for_cache())
+
+
+def test_recovery_objective_gradient_matches_finite_differences(tune_spec):
     spec = tune_spec
     vg = value_and_grad(spec)
 
@@ -85,7 +91,7 @@ def test_recovery_objective_gradient_matches_finite_differences(tune_spec):
 
     # Through the session's program store, as the command line runs it: the tuning command
     # below then loads this compiled derivative instead of compiling it again (~65 s).
-    with xla.keeping_programs(store_for_cache()):
+    with _kept():
         for x in (spec.space.initial, np.array([0.8, 0.7, 0.35])):
             g = vg(jnp.asarray(x))[1]
             fd = _fd(f, x, 1e-6)
@@ -338,8 +344,11 @@ def test_separable_gradient_of_two_cables_matches_finite_differences():
     assert len(spec2.space.variables) == 6 and spec2.kind == "cost"
     vg = value_and_grad(spec2)
     x = np.asarray(spec2.space.initial)
-    g = np.asarray(vg(jnp.asarray(x))[1])
-    fd = _fd(lambda y: vg(jnp.asarray(y))[0], x, 1e-6)
+    # (Through the session's program store: the per-state Jacobian of 6 states is the one the
+    # first test compiled there.)
+    with _kept():
+        g = np.asarray(vg(jnp.asarray(x))[1])
+        fd = _fd(lambda y: vg(jnp.asarray(y))[0], x, 1e-6)
     assert np.all(np.abs(fd) > 1e-4), fd  # every variable reaches the objective
     np.testing.assert_allclose(g, fd, rtol=1e-4)
     with pytest.raises(InputError, match="separable"):
