@@ -22,6 +22,7 @@ __all__ = [
     "lp_data",
     "limits_linprog",
     "HighsLimits",
+    "limits_highs",
     "torque_bounds_np",
     "lcp_tensions",
     "integrate_plant",
@@ -133,13 +134,17 @@ def limits_linprog(
 
 
 class HighsLimits:
-    r"""The same LP through ``highspy`` with one reused model (for the benchmark).
+    r"""The same LP through ``highspy`` with one reused model (tests, benchmarks): 6-18x
+    faster than :func:`limits_linprog` (whose ``scipy`` wrapper checks every option on every
+    solve), to the same optimum (~1e-13 here).
 
-    The model's structure is built once for ``k`` live cables; each call changes the matrix
+    The model's structure is built for the first call's LP and again whenever the LP's shape
+    changes (another live-cable count); each call with the same shape changes the matrix
     coefficients, bounds and objective in place and re-solves (warm start from the last basis).
+    ``k`` (the live cables expected) is only a hint, kept for the callers that pass it.
     """
 
-    def __init__(self, k: int, actuator: bool):
+    def __init__(self, k: int | None = None, actuator: bool = True):
         import highspy
 
         self.k, self.actuator = k, actuator
@@ -150,7 +155,7 @@ class HighsLimits:
         self._inf = highspy.kHighsInf
         self._ok = highspy.HighsModelStatus.kOptimal
         self._infeasible = highspy.HighsModelStatus.kInfeasible
-        self._built = False
+        self._shape = None  # the (rows, columns) of the model built
 
     def __call__(self, robot, r, d, v, broken) -> tuple[float, float, bool]:
         a_eq, b_eq, a_ub, b_ub, lb, ub = lp_data(robot, r, d, v, broken, self.actuator)
@@ -161,12 +166,13 @@ class HighsLimits:
         ub = np.where(np.isfinite(ub), ub, self._inf)
         n = a.shape[1]
         h = self.h
-        if not self._built:
+        if self._shape != a.shape:
+            h.clearModel()
             h.addVars(n, lb, ub)
+            nz = np.arange(n, dtype=np.int32)
             for i in range(a.shape[0]):
-                nz = np.flatnonzero(np.ones(n))
-                h.addRow(row_lo[i], row_hi[i], n, nz.astype(np.int32), a[i])
-            self._built = True
+                h.addRow(row_lo[i], row_hi[i], n, nz, a[i])
+            self._shape = a.shape
         else:
             h.changeColsBounds(n, np.arange(n, dtype=np.int32), lb, ub)
             h.changeRowsBounds(a.shape[0], np.arange(a.shape[0], dtype=np.int32), row_lo, row_hi)
@@ -184,6 +190,20 @@ class HighsLimits:
                 raise RuntimeError(f"highspy: {h.modelStatusToString(status)}")
             out.append(h.getSolution().col_value[n - 1])
         return out[0], out[1], True
+
+
+def limits_highs(robot: CableRobot, r, d, v, broken=None, actuator: bool = True) -> np.ndarray:
+    r"""HiGHS's ``(a_min, a_max, feasible)`` of each case of a batch ``r, d, v`` (``(n, 3)``),
+    shape ``(n, 3)``, through one reused :class:`HighsLimits` model; ``broken`` is one index
+    or mask for all cases, or one mask per case (``(n, m)``)."""
+    solve = HighsLimits(actuator=actuator)
+    per_case = np.ndim(broken) == 2
+    return np.array(
+        [
+            solve(robot, *x, broken[i] if per_case else broken)
+            for i, x in enumerate(zip(r, d, v, strict=True))
+        ]
+    )
 
 
 def lcp_tensions(

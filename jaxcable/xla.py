@@ -86,12 +86,20 @@ def keeping_programs(keeper):
     docstring; :class:`jaxcable.runs.programs.ProgramStore` is one), and top-level batch
     rollouts through its ``simulate_batch``, if it has one (:func:`current_keeper`). The
     keeper of the block before is restored on the way out."""
-    global _KEEPER
-    before, _KEEPER = _KEEPER, keeper
+    before = install_keeper(keeper)
     try:
         yield keeper
     finally:
-        _KEEPER = before
+        install_keeper(before)
+
+
+def install_keeper(keeper):
+    """Install ``keeper`` for the rest of the process, or until the next install (None: no
+    keeper), as :func:`keeping_programs` does for a block: for an interactive session, where
+    no block holds the session. Returns the keeper it replaces."""
+    global _KEEPER
+    before, _KEEPER = _KEEPER, keeper
+    return before
 
 
 def current_keeper():

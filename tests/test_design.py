@@ -109,20 +109,21 @@ def test_braking_margin_gradient_and_nan_where_infeasible():
     sp = jnp.broadcast_to(jnp.array([0.55, 0.6, 0.3]), (6, 3))
     broken = jnp.full(6, 2)
 
+    @jax.jit  # (eagerly, each of its operations would compile on its own)
     def f(p):  # the SP and the drum radius
         return braking_margin(paper_robot(rho=p[3]), r, v, sp.at[:, :].set(p[:3]), broken)
 
     for p in (np.array([0.55, 0.6, 0.3, 0.04]), np.array([0.7, 0.5, 0.35, 0.05])):
-        g = np.asarray(jax.jacfwd(f)(jnp.asarray(p)))
+        g = np.asarray(jax.jit(jax.jacfwd(f))(jnp.asarray(p)))
         fd = _fd(f, p, 1e-6)
         assert np.all(np.isfinite(g)) and np.abs(fd).max() > 1e-2
         np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6)
     # An infeasible point on a line: the value and the gradient are NaN, not a silent 0.
     far = jnp.array([[2.2, -1.0, 0.3]])
     fast = jnp.array([[2.0, 0.0, 0.0]])
-    g = jax.jacfwd(lambda p: braking_margin(paper_robot(rho=p), far, fast, sp[:1], broken[:1]))(
-        0.04
-    )
+    g = jax.jit(
+        jax.jacfwd(lambda p: braking_margin(paper_robot(rho=p), far, fast, sp[:1], broken[:1]))
+    )(0.04)
     assert np.isnan(float(g))
 
 

@@ -1,9 +1,13 @@
-"""Exactness: the limits equal the LP optimum of scipy's HiGHS on seeded random cases.
+"""Exactness: the limits equal the LP optimum of HiGHS on seeded random cases.
 
 Per layout (3 and 4 live cables of the paper's robot, a 6-cable suspended and an 8-cable fully
 constrained robot) and variant (with and without actuator dynamics, zero and non-zero
 velocity): 1,000 cases over 10 robots with randomised parameters, infeasible ones included
 (16,000 over the intact layouts, 1,600 with a cable broken, 3,200 with two: 20,800 in all).
+
+HiGHS through ``highspy`` with one reused model per check (:func:`jaxcable.reference.
+limits_highs`, 6-18x faster than ``scipy.optimize.linprog``'s wrapper), itself checked against
+``linprog`` below.
 """
 
 import numpy as np
@@ -11,7 +15,7 @@ import pytest
 from layouts import LAYOUT_BOXES, cube_robot, hexagon_robot, random_robot
 
 import jaxcable as jc
-from jaxcable.reference import limits_linprog
+from jaxcable.reference import limits_highs, limits_linprog
 
 N_CASES = 1000
 N_ROBOTS = 10
@@ -41,13 +45,7 @@ def random_cases(box, n, rng, moving):
 def compare(robot, r, d, v, broken, actuator, method="exact"):
     lim = jc.accel_limits(robot, r, d, v, broken=broken, actuator=actuator, method=method)
     ours = [np.asarray(x) for x in lim]
-    per_sample = np.ndim(broken) == 2  # a mask of the broken cables per sample
-    ref = np.array(
-        [
-            limits_linprog(robot, *x, broken[i] if per_sample else broken, actuator)
-            for i, x in enumerate(zip(r, d, v, strict=True))
-        ]
-    )
+    ref = limits_highs(robot, r, d, v, broken, actuator)
     feas = ref[:, 2].astype(bool)
     np.testing.assert_array_equal(ours[2], feas, err_msg="feasibility differs from HiGHS")
     for k in (0, 1):
@@ -184,8 +182,7 @@ def test_limits_with_the_variant_as_data_match_highs(layout):
 
     for actuator in (False, True):
         lim = as_data(jnp.asarray(actuator), jnp.asarray(False))
-        cases = zip(r, d, v, strict=True)
-        ref = np.array([limits_linprog(robot, *x, broken, actuator) for x in cases])
+        ref = limits_highs(robot, r, d, v, broken, actuator)
         feas = ref[:, 2].astype(bool)
         assert 0.05 < feas.mean() < 0.95, feas.mean()
         np.testing.assert_array_equal(np.asarray(lim.feasible), feas)
@@ -199,3 +196,27 @@ def test_limits_with_the_variant_as_data_match_highs(layout):
         np.testing.assert_array_equal(np.asarray(lim.feasible), np.asarray(ref.feasible))
         for got, want in zip(lim[:2], ref[:2], strict=True):
             np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11)
+
+
+@pytest.mark.parametrize("actuator", [False, True], ids=["no-actuator", "actuator"])
+def test_the_reused_highs_model_equals_linprog(actuator):
+    """The reference of this module (one reused, warm-started ``highspy`` model) against a fresh
+    ``scipy.optimize.linprog`` per LP: the same feasibility and optimum, infeasible cases and a
+    change of the LP's shape (3, 4 and 3 live cables again) included."""
+    rng = np.random.default_rng(21)
+    robot = random_robot(jc.paper_robot, rng)
+    r, d, v = random_cases(LAYOUT_BOXES["paper"], 120, rng, True)
+    broken = np.tile([False] * 4, (120, 1))
+    broken[:40, 2] = broken[80:, 1] = True  # 3 live, then 4, then 3 again
+    got = limits_highs(robot, r, d, v, broken, actuator)
+    want = np.array(
+        [
+            limits_linprog(robot, *x, broken[i], actuator)
+            for i, x in enumerate(zip(r, d, v, strict=True))
+        ]
+    )
+    feas = want[:, 2].astype(bool)
+    assert 0.05 < feas.mean() < 0.95, feas.mean()
+    np.testing.assert_array_equal(got[:, 2].astype(bool), feas)
+    np.testing.assert_allclose(got[feas, :2], want[feas, :2], rtol=REL_TOL, atol=REL_TOL)
+    assert np.all(np.isnan(got[~feas, :2]))

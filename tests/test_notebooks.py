@@ -31,6 +31,11 @@ def test_notebook_is_committed_executed_and_runs(name, monkeypatch):
         cell.outputs, cell.execution_count = [], None
     monkeypatch.setenv("JAXCABLE_NOTEBOOK_N", "25")  # small grid; the kernel inherits it
     monkeypatch.setenv("JAXCABLE_NOTEBOOK_FAST", "1")  # short rollouts
+    # The suite's strict rank promotion (tests/conftest.py) in the kernel too: the notebook's
+    # code passes it, and the kernel's kept programs (notebook 04 installs the session's
+    # program store, as the command line does) have the keys of the tests' own, so it loads
+    # the derivatives tests/test_design.py compiled instead of compiling them again.
+    monkeypatch.setenv("JAX_NUMPY_RANK_PROMOTION", "raise")
     client = NotebookClient(
         nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOKS)}}
     )

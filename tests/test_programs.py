@@ -343,3 +343,25 @@ def test_the_command_line_keeps_programs_for_its_command_only(monkeypatch, capsy
     assert ("limits.accel_limits",) in seen
     assert xla._KEEPER is None
     assert "actuator (exact)" in capsys.readouterr().out
+
+
+def test_a_session_keeps_the_store_installed_until_another_install(monkeypatch):
+    """``keep_for_session`` (a notebook's first cell) installs the store of the compilation
+    cache for the rest of the process: no block holds it, so it must outlive the call (a
+    context manager entered and dropped would be closed by the garbage collector). A block
+    of ``keeping_programs`` inside it restores it; without a cache it installs nothing."""
+    import gc
+
+    from jaxcable import xla
+
+    monkeypatch.setattr(xla, "_KEEPER", None)  # (restored after the test)
+    store = programs.keep_for_session()
+    gc.collect()
+    assert store is not None and store is programs.store_for_cache()
+    assert xla.current_keeper() is store
+    with xla.keeping_programs(None):
+        assert xla.current_keeper() is None
+    assert xla.current_keeper() is store
+    assert xla.install_keeper(None) is store and xla.current_keeper() is None
+    monkeypatch.setattr(programs, "store_for_cache", lambda: None)
+    assert programs.keep_for_session() is None and xla.current_keeper() is None

@@ -175,19 +175,29 @@ def test_connecting_lp_matches_highs_feasible_and_infeasible():
 
 def test_iterative_connecting_path_respects_constraints(paper):
     rng = np.random.default_rng(7)
+
+    @jax.jit  # (one program: eagerly, each operation compiles on its own)
+    def both(r, v):
+        c0, big_c = jc.kinematics.torque_map(paper, r, v)
+        frame = moving_frame(r, v, SP)
+        return (
+            connect_iterative(paper, r, v, SP, 2),
+            connect_lp(paper, r, v, SP, 2),
+            c0,
+            big_c,
+            frame,
+        )
+
     for _ in range(40):
         r = jnp.asarray(rng.uniform([0.3, 0.3, 0.0], [2.1, 1.3, 0.6]))
         v = jnp.asarray(rng.normal(size=3) * 0.6)
-        it = connect_iterative(paper, r, v, SP, 2)
-        lp = connect_lp(paper, r, v, SP, 2)
-        d, y, z, _ = moving_frame(r, v, SP)
+        it, lp, c0, big_c, (d, y, z, _) = both(r, v)
         if not bool(it.ok):
             continue
         assert abs(float(it.force @ z)) < 1e-9 and float(it.force @ d) >= -1e-9
         live = np.array([0, 1, 3])
         tau = np.asarray(it.tau)
         assert np.all(tau[live] >= 5 - 1e-7) and np.all(tau[live] <= 50 + 1e-7)
-        c0, big_c = jc.kinematics.torque_map(paper, r, v)
         c = np.asarray(c0 + big_c @ it.tau)[live]
         assert np.all(c >= -2 - 1e-7) and np.all(c <= 2 + 1e-7)
         # The LP is optimal: it brakes at least as hard as the iterative method.

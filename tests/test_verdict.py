@@ -256,7 +256,8 @@ def test_connect_iterative_fallback_is_ok_and_within_the_limits(small):
     """Where no rotation passes, the fallback force meets the tension and torque limits."""
     robot = small.robot
     cases = small.states.cases(jnp.float64)
-    out = jax.vmap(lambda r, v, sp, b: connect_iterative(robot, r, v, sp, b))(
+    # (Jitted: an eager vmap compiles each of its ~160 operations on its own.)
+    out = jax.jit(jax.vmap(lambda r, v, sp, b: connect_iterative(robot, r, v, sp, b)))(
         cases.r_fail, cases.v_fail, cases.sp, cases.broken
     )
     fb = np.asarray(out.fallback & out.ok)

@@ -71,9 +71,9 @@ from jax.experimental import serialize_executable
 from jaxcable.limits import Limits
 from jaxcable.recovery.metrics import Summary
 from jaxcable.recovery.rollout import batch_program, batch_rows
-from jaxcable.xla import ROLLOUT_OPTIONS, traced
+from jaxcable.xla import ROLLOUT_OPTIONS, install_keeper, traced
 
-__all__ = ["FOLDER", "ProgramStore", "store_for_cache"]
+__all__ = ["FOLDER", "ProgramStore", "keep_for_session", "store_for_cache"]
 
 #: The store's folder inside the compilation cache folder.
 FOLDER = "jaxcable-programs"
@@ -477,3 +477,16 @@ def store_for_cache() -> ProgramStore | None:
     if not folder:
         return None
     return _store(str(Path(folder) / FOLDER))
+
+
+def keep_for_session() -> ProgramStore | None:
+    """Install the store of this process's compilation cache folder (:func:`store_for_cache`)
+    as the keeper of traced programs for the rest of the process, as the command line installs
+    it for a command: a notebook's or an interactive session's top-level rollouts and
+    derivatives then load the programs that earlier runs sharing that folder kept (a command's,
+    a test session's) instead of tracing and compiling them. Returns the store; without a
+    compilation cache it installs nothing and returns None."""
+    store = store_for_cache()
+    if store is not None:
+        install_keeper(store)
+    return store
