@@ -22,7 +22,9 @@ if _MADE:
     _CACHE = tempfile.mkdtemp(prefix="jaxcable-cache-")
     os.environ["JAXCABLE_CACHE_DIR"] = _CACHE
 jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+# Every program, the small ones too: the CLI subprocesses, notebook kernels and Dask workers of
+# the tests each compiled the same few dozen small programs (0.01-0.5 s each) again.
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 import jaxcable as jc  # noqa: E402
 

@@ -104,15 +104,14 @@ def _jax_run(robot, st, l0, hold, dt, steps):
         new, tau, taut = plant_step(robot, state, c, l0, alive, STAB, dt)
         return new, (new.r, tau, taut)
 
-    _, out = jax.lax.scan(step, st, jnp.arange(steps))
-    return jax.device_get(out)
+    return jax.device_get(jax.lax.scan(step, st, jnp.arange(steps))[1])
 
 
 def test_eight_live_cables_through_slack_and_retightening():
     robot = cube_robot(tau_max=40.0)
     r0 = jnp.array([1.0, 1.1, 0.9])
-    st, l0 = rest_state(robot, r0, jnp.zeros(3))
-    tau0 = np.asarray(distribute_exact(robot, r0, jnp.zeros(3), jnp.ones(8)).tau)
+    st, l0 = jax.jit(rest_state)(robot, r0, jnp.zeros(3))
+    tau0 = np.asarray(jax.jit(distribute_exact)(robot, r0, jnp.zeros(3), jnp.ones(8)).tau)
     hold = -np.asarray(robot.rho) * tau0  # eq. 5 at rest: c = -rho tau
     dt, steps = 2.5e-4, 240  # 60 ms
     r_j, tau_j, taut_j = _jax_run(robot, st, l0, hold, dt, steps)

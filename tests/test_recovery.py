@@ -94,13 +94,18 @@ def test_static_hold_and_free_fall(paper):
 def test_lcp_tensions_match_an_iterative_solver(paper):
     rng = np.random.default_rng(3)
     slack_cases = 0
+
+    @jax.jit  # (one program: eagerly, each operation dispatches on its own)
+    def solve(r, v, c, alive):
+        st, l0 = rest_state(paper, r, v)
+        return st, l0, plant_tensions(paper, st, c, l0, alive, 200.0)
+
     for _ in range(60):
         r = rng.uniform([0.3, 0.3, -0.2], [2.1, 1.3, 0.7])
         v = rng.normal(size=3) * 0.8
-        st, l0 = rest_state(paper, jnp.asarray(r), jnp.asarray(v))
         c = rng.uniform(-2.0, 0.6, size=4)
         alive = (np.arange(4) != rng.integers(0, 5)).astype(float)  # sometimes all alive
-        tau, taut = plant_tensions(paper, st, jnp.asarray(c), l0, jnp.asarray(alive), 200.0)
+        st, l0, (tau, taut) = solve(jnp.asarray(r), jnp.asarray(v), jnp.asarray(c), alive)
         ref = lcp_tensions(paper, r, v, st.theta, st.omega, c, l0, alive, 200.0)
         np.testing.assert_allclose(tau, ref, atol=1e-7, rtol=1e-7)
         assert np.all(np.asarray(tau) >= 0) and np.all(np.asarray(tau)[alive == 0] == 0)
@@ -152,6 +157,7 @@ def test_connecting_lp_matches_highs_feasible_and_infeasible():
     f = jax.jit(connect_lp, static_argnames="actuator")
     # The planning variant as data: one program, the torque rows selected by a traced flag.
     g = jax.jit(lambda robot, r, v, act: connect_lp(robot, r, v, SP, 2, actuator=act))
+    frame = jax.jit(moving_frame)  # (eagerly, ~20 dispatches per call)
     for i in range(400):
         robot = jc.paper_robot(**CONNECT_ROBOTS[i % 4])
         r = rng.uniform([0.1, 0.1, -0.4], [2.3, 1.5, 0.8])
@@ -167,7 +173,7 @@ def test_connecting_lp_matches_highs_feasible_and_infeasible():
             counts["infeasible"] += 1
             continue
         counts["feasible"] += 1
-        _, y, _, _ = moving_frame(jnp.asarray(r), jnp.asarray(v), SP)
+        _, y, _, _ = frame(jnp.asarray(r), jnp.asarray(v), SP)
         # The optimum -f.y' (the regulariser weight 1e-6 can move the argmax by that much).
         np.testing.assert_allclose(float(out.force @ y), ref[0] @ np.asarray(y), atol=1e-4)
     assert counts["feasible"] >= 60 and counts["infeasible"] >= 30, counts
@@ -582,16 +588,24 @@ def test_plant_warm_start_equals_the_enumeration(paper):
     from jaxcable.recovery.plant import plant_tensions_warm
 
     rng = np.random.default_rng(4)
+
+    @jax.jit  # (one program: eagerly, each operation compiles and dispatches on its own)
+    def solve(r, v, c, alive, prev):
+        st, l0 = rest_state(paper, r, v)
+        exact, taut = plant_tensions(paper, st, c, l0, alive, 200.0)
+        guessed = plant_tensions_warm(paper, st, c, l0, alive, 200.0, prev)
+        own = plant_tensions_warm(paper, st, c, l0, alive, 200.0, taut)
+        return exact, taut, guessed, own
+
     agree = changed = 0
     for _ in range(80):
         r = rng.uniform([0.3, 0.3, -0.2], [2.1, 1.3, 0.7])
         v = rng.normal(size=3) * 0.8
-        st, l0 = rest_state(paper, jnp.asarray(r), jnp.asarray(v))
         c = jnp.asarray(rng.uniform(-2.0, 0.6, size=4))
         alive = jnp.asarray((np.arange(4) != rng.integers(0, 5)).astype(float))
-        exact, taut = plant_tensions(paper, st, c, l0, alive, 200.0)
         prev = jnp.asarray(rng.integers(0, 2, size=4).astype(float))
-        tau, taut_w, ok, res = plant_tensions_warm(paper, st, c, l0, alive, 200.0, prev)
+        exact, taut, guessed, own = solve(jnp.asarray(r), jnp.asarray(v), c, alive, prev)
+        tau, taut_w, ok, res = guessed
         if bool(ok):  # the guessed set is the solution: the same tensions
             np.testing.assert_allclose(tau, exact, atol=1e-9)
             np.testing.assert_array_equal(np.asarray(taut_w) > 0, np.asarray(exact) > 0)
@@ -599,7 +613,7 @@ def test_plant_warm_start_equals_the_enumeration(paper):
         else:  # ... or it is refused (and the rollout enumerates)
             assert float(res) > 0 and not np.allclose(np.asarray(taut_w), np.asarray(taut))
             changed += 1
-        tau, _, ok, res = plant_tensions_warm(paper, st, c, l0, alive, 200.0, taut)
+        tau, _, ok, res = own
         assert bool(ok) and float(res) < 1e-12  # the solution's own set is always accepted
         np.testing.assert_allclose(tau, exact, atol=1e-9)
     assert agree >= 10 and changed >= 10
