@@ -300,7 +300,7 @@ def run_case(robot, data, peer_data, name, broken, k, repeats, base=None) -> dic
     p = peer_data[0].shape[0]
     if p == 0:
         return case
-    highs = HighsLimits(k, True)
+    highs = HighsLimits(actuator=True)
     peers = {
         "linprog": lambda r_, d_, v_: limits_linprog(robot, r_, d_, v_, broken, True),
         "highspy": lambda r_, d_, v_: highs(robot, r_, d_, v_, broken),

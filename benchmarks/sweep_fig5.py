@@ -77,7 +77,7 @@ def main() -> None:
         d = sp - r
         ours_hi = ds.a_max.values[act_i, ix, iy, 0]
         ours_ok = ds.feasible.values[act_i, ix, iy, 0]
-        highs = HighsLimits(4, actuator=act)
+        highs = HighsLimits(actuator=act)
         for name, solve in (
             ("linprog", partial(limits_linprog, actuator=act)),
             ("highspy", highs),

@@ -141,13 +141,12 @@ class HighsLimits:
     The model's structure is built for the first call's LP and again whenever the LP's shape
     changes (another live-cable count); each call with the same shape changes the matrix
     coefficients, bounds and objective in place and re-solves (warm start from the last basis).
-    ``k`` (the live cables expected) is only a hint, kept for the callers that pass it.
     """
 
-    def __init__(self, k: int | None = None, actuator: bool = True):
+    def __init__(self, actuator: bool = True):
         import highspy
 
-        self.k, self.actuator = k, actuator
+        self.actuator = actuator
         self.h = highspy.Highs()
         self.h.setOptionValue("output_flag", False)
         self.h.setOptionValue("primal_feasibility_tolerance", 1e-10)

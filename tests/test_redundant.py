@@ -67,7 +67,6 @@ def random_masks(m, k, n, rng):
 
 # One program per cable count: the robot and the states are arguments (traced).
 @functools.partial(jax.jit, static_argnames="fallback")
-@functools.partial(jax.jit, static_argnames="fallback")  # (eagerly: each operation on its own)
 def _dist_batch(robot, r, a, alive, fallback=True):
     return jax.vmap(lambda r_, a_, al: distribute_exact(robot, r_, a_, al, fallback=fallback))(
         r, a, alive
