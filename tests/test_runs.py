@@ -451,3 +451,27 @@ def test_coordinates_are_written_by_their_chunks_and_resume(tmp_path):
     prepare_store(study_layout(table, 16), old, what="study")
     run_study(spec, old, chunk_states=16, progress=False)
     xr.testing.assert_identical(open_study(old).load(), open_study(path).load())
+
+
+def test_a_failed_concurrent_store_write_is_raised_after_every_write_ended():
+    # The store's arrays are created, and each chunk written, with zarr's writes in flight at
+    # once (jaxcable.io.store._all): a failure is raised only once none is left running.
+    import asyncio
+
+    from jaxcable.io.store import _all
+
+    ended = []
+
+    async def slow(value):
+        await asyncio.sleep(0.05)
+        ended.append(value)
+        return value
+
+    async def fails():
+        raise OSError("No space left on device")
+
+    assert asyncio.run(_all([slow(1), slow(2)])) == [1, 2]
+    ended.clear()
+    with pytest.raises(OSError, match="No space left"):
+        asyncio.run(_all([slow(3), fails(), slow(4)]))
+    assert sorted(ended) == [3, 4]

@@ -295,17 +295,34 @@ def store_lock(path: str | Path, name: str = "run", *, shared: bool = False, wai
 
 
 def _create(path: Path, layout: ResultLayout):
+    r"""Create the store of ``layout`` at ``path`` (a new or emptied folder): its arrays at
+    once, through zarr's asynchronous API. One after the other (~90 arrays in a study), each
+    creation was a round trip to zarr's event loop thread, which waits for the interpreter
+    while other threads hold it (the command line loads a program and imports modules ahead).
+    Measured for the small study: 0.17-0.18 against 0.20-0.24 s alone, 0.7-1.0 against
+    1.3-1.4 s in a warm command-line run (BENCHMARKS.md, "tenth stop"). The files are those
+    of the serial creation, byte for byte (compared on the small study's store)."""
     import zarr
+    from zarr.core.sync import sync
+
+    return zarr.Group(sync(_create_all(path, layout)))
+
+
+async def _create_all(path: Path, layout: ResultLayout):
+    from zarr.api import asynchronous as zarr_async
 
     # mode "a", not "w": "w" would delete the run layer's lock files, held while we write.
-    group = zarr.open_group(str(path), mode="a", zarr_format=3)
-    group.attrs.update(encode_attrs(layout.all_attrs()))
+    group = await zarr_async.open_group(store=str(path), mode="a", zarr_format=3)
+    group = await group.update_attributes(encode_attrs(layout.all_attrs()))
     coord_names = []
     per_chunk = []
+    arrays = {}  # name -> create_array's arguments
+    values_of = {}  # coordinate -> its values (written whole here)
     for name, (dims, values, attrs) in layout.coords.items():
+        if name not in dims:
+            coord_names.append(name)
         if isinstance(values, StateColumn):  # written by the chunks (write_chunk)
-            group.create_array(
-                name,
+            arrays[name] = dict(
                 shape=values.shape,
                 chunks=_coord_chunks(layout, dims, values.shape),
                 dtype=values.dtype,
@@ -314,28 +331,22 @@ def _create(path: Path, layout: ResultLayout):
                 attributes=encode_attrs(attrs),
             )
             per_chunk.append(name)
-            if name not in dims:
-                coord_names.append(name)
             continue
         values = np.asarray(values)
         if values.dtype.kind in "UO":  # labels: zarr's variable-length strings
             values = values.astype(object)
-        arr = group.create_array(
-            name,
+        arrays[name] = dict(
             shape=values.shape,
             dtype=str if values.dtype.kind == "O" else values.dtype,
             dimension_names=list(dims),
             attributes=encode_attrs(attrs),
         )
-        _writing(arr)[...] = values
-        if name not in dims:
-            coord_names.append(name)
+        values_of[name] = values
     for name, var in layout.variables.items():
         attrs = dict(var.attrs)
         if coord_names:
             attrs["coordinates"] = " ".join(coord_names)
-        group.create_array(
-            name,
+        arrays[name] = dict(
             shape=layout.plan.shape,
             chunks=layout.plan.chunk,
             dtype=var.dtype,
@@ -343,9 +354,11 @@ def _create(path: Path, layout: ResultLayout):
             dimension_names=list(layout.dims),
             attributes=encode_attrs(attrs),
         )
-    progress = group.create_group(PROGRESS_GROUP)
-    progress.attrs["coords_per_chunk"] = per_chunk
-    progress.create_array(
+    made = await _all(group.create_array(n, **kw) for n, kw in arrays.items())
+    made = dict(zip(arrays, made, strict=True))
+    await _all(_writing(made[n]).setitem(..., v) for n, v in values_of.items())
+    progress = await group.create_group(PROGRESS_GROUP, attributes={"coords_per_chunk": per_chunk})
+    await progress.create_array(
         "chunk_done",
         shape=(layout.plan.n_chunks,),
         chunks=(1,),
@@ -354,6 +367,18 @@ def _create(path: Path, layout: ResultLayout):
         attributes={"long_name": "chunk written completely (resume record)"},
     )
     return group
+
+
+async def _all(awaitables) -> list:
+    """The results of ``awaitables``, run concurrently. Returns when every one has ended (none
+    is left running), then raises the first failure, if any."""
+    import asyncio
+
+    done = await asyncio.gather(*awaitables, return_exceptions=True)
+    failed = [d for d in done if isinstance(d, BaseException)]
+    if failed:
+        raise failed[0]
+    return done
 
 
 def _writing(arr):
@@ -591,18 +616,8 @@ class ChunkWriter:
     async def _write_all(self, writes) -> None:
         r"""Every ``(array name, selection, value)`` of ``writes`` at once, through zarr's
         asynchronous API (the chunks written concurrently; a study chunk's ~80 variables one
-        after the other took ~0.16 s). Returns when every write has ended; then the first
-        failure, if any, is raised."""
-        import asyncio
-
-        # Every write is waited for before a failure is raised (none is left running).
-        done = await asyncio.gather(
-            *(self._arrays[name].setitem(sel, value) for name, sel, value in writes),
-            return_exceptions=True,
-        )
-        failed = [d for d in done if isinstance(d, BaseException)]
-        if failed:
-            raise failed[0]
+        after the other took ~0.16 s)."""
+        await _all(self._arrays[name].setitem(sel, value) for name, sel, value in writes)
 
     async def _open(self) -> None:
         import asyncio
