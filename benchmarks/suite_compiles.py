@@ -67,7 +67,8 @@ _DURATION = re.compile(r"\s*([0-9.]+)s (setup|call|teardown)\s+(\S+?)::")
 
 
 def read_logs(folder: Path):
-    """``(events, hits)``: every compile-log event ``(test, kind, name, seconds, hit)``."""
+    """Every compile-log event of the processes' logs in ``folder``: ``(test, kind, name,
+    seconds, hit)``, ``hit`` where the compilation was a load from the persistent cache."""
     events = []
     for path in sorted(folder.glob("*.log")):
         hit = False
@@ -87,7 +88,7 @@ def read_logs(folder: Path):
 
 
 def summarize(events, durations: dict, top: int) -> dict:
-    per_file = collections.defaultdict(lambda: collections.Counter())
+    per_file = collections.defaultdict(collections.Counter)
     for test, kind, _, sec, _ in events:
         per_file[test.split("::")[0]][kind] += sec
     files = sorted(set(per_file) | set(durations), key=lambda f: -durations.get(f, 0.0))
