@@ -704,34 +704,15 @@ def _report(out, rep, items: str, rate: str) -> None:
 
 
 def _survivability(out) -> None:
-    """Print the study's clean share per broken cable (the robot's survivability)."""
-    from jaxcable.io.store import open_result
-    from jaxcable.report.comparison import survivability, survivability_markdown
-    from jaxcable.studies.engine import FORMAT as STUDY_FORMAT
+    """Print the study's clean share per broken cable (the robot's survivability), read with
+    Zarr alone (no xarray: :func:`~jaxcable.report.comparison.survivability_of_store`)."""
+    from jaxcable.report.comparison import survivability_markdown, survivability_of_store
 
-    with open_result(out, STUDY_FORMAT, "study") as ds:
-        what = "broken set" if "broken2" in ds.coords else "broken cable"
-        table = survivability_markdown(survivability(ds))
+    summary = survivability_of_store(out)
+    pairs = any(isinstance(c, str) for rows in summary["variants"].values() for c in rows)
+    what = "broken set" if pairs else "broken cable"
+    table = survivability_markdown(summary)
     print(f"{out}: by {what} (95 % Wilson intervals)\n{table}", end="")
-
-
-def _import_ahead(*names: str) -> None:
-    r"""Import the modules ``names``, in order, in a background thread (a daemon: the command
-    does not wait for it), for a later step of the command: the imports overlap the waits of
-    the work before it (a program's load, the chunks' computation). Python's import lock
-    makes the step's own import wait for it, never import twice; a module that is not
-    installed is skipped."""
-    import importlib
-    import threading
-
-    def load():
-        for name in names:
-            with contextlib.suppress(Exception):  # a failing import fails again where used
-                importlib.import_module(name)
-
-    names = tuple(n for n in names if n not in sys.modules)
-    if names:
-        threading.Thread(target=load, name=f"jaxcable-import-{names[0]}", daemon=True).start()
 
 
 def _load_ahead(args: argparse.Namespace) -> None:
@@ -796,10 +777,6 @@ def _study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     )
     _RESUME["hint"] = f"finished chunks are kept in {args.out}; run the same command to resume"
     table = shard is None and len(spec.states.cables) > 1
-    if table:
-        # The survivability table's (0.4 s; and Dask's, where installed, which xarray imports
-        # when it first opens a store: 0.15 s), while the chunks run.
-        _import_ahead("xarray", "dask")
     rep = run_study(
         spec,
         args.out,

@@ -155,6 +155,37 @@ def test_another_batch_size_gives_the_same_store_to_rounding(spec, reference, tm
     assert open_study(out).attrs["batch_states"] == CHUNK  # recorded
 
 
+def test_variables_read_with_zarr_alone_are_the_datasets(reference):
+    """`read_variables` (Zarr alone, the command line's survivability table after a study)
+    gives every variable of the store as xarray's dataset holds it: dimensions, dtype and
+    values; the table from it equals `survivability` of the dataset, and neither imports
+    xarray nor pandas (a fresh process)."""
+    from jaxcable.io.store import read_variables
+    from jaxcable.report.comparison import survivability, survivability_of_store
+    from jaxcable.studies.engine import FORMAT
+
+    ds = open_study(reference, names=False).load()
+    names = [*ds.data_vars, *ds.coords]
+    got, attrs = read_variables(reference, FORMAT, "study", names, optional=("broken2",))
+    assert set(got) == set(names) and "broken2" not in got  # one failure per state here
+    for name in names:
+        dims, values = got[name]
+        assert dims == ds[name].dims, name
+        assert values.dtype == ds[name].dtype, (name, values.dtype, ds[name].dtype)
+        np.testing.assert_array_equal(values, ds[name].values, err_msg=name)
+    assert attrs == ds.attrs
+    want = survivability(open_study(reference))
+    assert survivability_of_store(reference) == want and list(want["variants"]) == ["actuator"]
+    with pytest.raises(StoreError, match="no variable 'nope'"):
+        read_variables(reference, FORMAT, "study", ["nope"])
+    code = (
+        "import sys; from jaxcable.report.comparison import survivability_of_store as s; "
+        f"s({str(reference)!r}); print([m for m in ('xarray', 'pandas') if m in sys.modules])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stderr[-2000:]
+
+
 def test_a_resume_rolls_out_as_the_run_that_made_the_store(spec, reference, tmp_path):
     """A store records its batch size, and a resume asking for another takes the store's:
     half the store made in batches of 4 states (one shard), the rest resumed asking for 2

@@ -64,6 +64,7 @@ __all__ = [
     "remove_lock_files",
     "StoreInUse",
     "open_result",
+    "read_variables",
     "write_dataset",
     "write_group",
     "open_sweep",
@@ -656,16 +657,10 @@ def finish_store(path: str | Path) -> bool:
     return complete
 
 
-def open_result(path: str | Path, fmt: str, what: str, *, require_complete: bool = True):
-    r"""Open a store of format ``fmt`` as an :class:`xarray.Dataset` (lazy).
-
-    Raises:
-        StoreError: not a store of this kind, or (``require_complete``) chunks are missing.
-    """
-    import xarray as xr
+def _checked_group(path: Path, fmt: str, what: str, require_complete: bool):
+    r"""The Zarr group of the store at ``path`` after the checks of :func:`open_result`."""
     import zarr
 
-    path = Path(path)
     found = store_format(path)
     if found is None:
         raise StoreError(
@@ -687,11 +682,53 @@ def open_result(path: str | Path, fmt: str, what: str, *, require_complete: bool
             fix=f"run the same run_{what} call again to finish it",
             cli_fix=f"run the same `jaxcable {what}` command again to finish it",
         )
+    return group
+
+
+def open_result(path: str | Path, fmt: str, what: str, *, require_complete: bool = True):
+    r"""Open a store of format ``fmt`` as an :class:`xarray.Dataset` (lazy).
+
+    Raises:
+        StoreError: not a store of this kind, or (``require_complete``) chunks are missing.
+    """
+    import xarray as xr
+
+    path = Path(path)
+    _checked_group(path, fmt, what, require_complete)
     consolidated = (path / "zarr.json").is_file() and "consolidated_metadata" in json.loads(
         (path / "zarr.json").read_text()
     )
     with _quiet_locks():
         return xr.open_dataset(path, engine="zarr", consolidated=consolidated)
+
+
+def read_variables(
+    path: str | Path, fmt: str, what: str, names, *, optional=(), require_complete: bool = True
+) -> tuple[dict, dict]:
+    r"""The variables ``names`` of a store of format ``fmt``, read whole with Zarr alone:
+    ``({name: (dimension names, NumPy array)}, the store's attributes)``, the values that
+    :func:`open_result`'s dataset holds for these variables (xarray decodes nothing in a
+    store's arrays: the same dtypes and values, checked in tests/test_studies.py). For the
+    command line's short reports after a run, which then need neither xarray nor pandas (~1 s
+    of imports on this project's 2-core machine). Checked as :func:`open_result`; the
+    variables ``optional`` are read where the store holds them (absent from the result
+    where not).
+
+    Raises:
+        StoreError: as :func:`open_result`, or a variable the store does not hold.
+    """
+    path = Path(path)
+    group = _checked_group(path, fmt, what, require_complete)
+    out = {}
+    for name in [*names, *optional]:
+        try:
+            arr = group[name]
+        except KeyError:
+            if name in optional:
+                continue
+            raise StoreError(f"{path}: no variable {name!r} in this {what} store") from None
+        out[name] = (tuple(arr.metadata.dimension_names), np.asarray(arr[...]))
+    return out, dict(group.attrs)
 
 
 def write_dataset(ds, path: str | Path, *, overwrite: bool = False) -> None:

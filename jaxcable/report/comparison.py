@@ -641,14 +641,21 @@ def headline_markdown(summary: dict) -> str:
 def failure_keys(ds) -> np.ndarray:
     r"""Each state's broken set (object array): its cable (1-based ``int``) or, in a study of
     two failures, ``"a-b"`` for a pair (``a`` fails first)."""
-    broken = np.asarray(ds.broken.values)
+    second = np.asarray(ds.broken2.values) if "broken2" in ds.coords else None
+    return _failure_keys(np.asarray(ds.broken.values), second)
+
+
+def _failure_keys(broken: np.ndarray, broken2: np.ndarray | None) -> np.ndarray:
     keys = np.empty(broken.shape, dtype=object)
     keys[:] = [int(a) for a in broken]
-    if "broken2" in ds.coords:
-        second = np.asarray(ds.broken2.values)
-        pair = second > 0
-        keys[pair] = [f"{a}-{b}" for a, b in zip(broken[pair], second[pair], strict=True)]
+    if broken2 is not None:
+        pair = broken2 > 0
+        keys[pair] = [f"{a}-{b}" for a, b in zip(broken[pair], broken2[pair], strict=True)]
     return keys
+
+
+#: The study variables the survivability table reads (each ``(planning, state)``).
+_SURVIVABILITY_VARS = ("simulated", "clean", "reached_sp", "recovery_time_s")
 
 
 def survivability(ds) -> dict:
@@ -659,22 +666,57 @@ def survivability(ds) -> dict:
     recoveries and the states that reached the SP, and the recovery time p50 / p95 of the
     states that reached it (issue 17's table; shares with Wilson intervals in
     :func:`survivability_markdown`). States outside the nominal workspace (not simulated) are
-    left out."""
-    names = [str(p) for p in ds["planning"].values]
+    left out. :func:`survivability_of_store` is the same table read from a store with Zarr
+    alone."""
 
     def by_variant(name):  # (planning, state) as NumPy, each variable read once
         da = ds[name]
         return np.moveaxis(np.asarray(da.values), da.get_axis_num("planning"), 0)
 
     # (NumPy indexing, not xarray's: its first indexing imports dask where it is installed.)
-    sim = by_variant("simulated")[0].astype(bool)
-    cleans = by_variant("clean").astype(bool)
-    reacheds = by_variant("reached_sp").astype(bool)
-    times = by_variant("recovery_time_s").astype(float)
-    keys = failure_keys(ds)
+    return _survivability(
+        str(ds.attrs.get("study_name", "study")),
+        [str(p) for p in ds["planning"].values],
+        failure_keys(ds),
+        {name: by_variant(name) for name in _SURVIVABILITY_VARS},
+    )
+
+
+def survivability_of_store(path) -> dict:
+    r""":func:`survivability` of the finished study store at ``path``, its few variables read
+    with Zarr alone (:func:`~jaxcable.io.store.read_variables`): the command line prints the
+    table after a study without importing xarray and pandas (~0.3-0.4 s of a small study's
+    ~4 s on this project's 2-core machine, where the imports shared the cores with the
+    chunks). Raises :class:`~jaxcable.errors.StoreError` as
+    :func:`~jaxcable.io.store.open_study`."""
+    from jaxcable.io.store import read_variables
+    from jaxcable.studies.engine import FORMAT
+
+    names = ["planning", "broken", *_SURVIVABILITY_VARS]
+    values, attrs = read_variables(path, FORMAT, "study", names, optional=("broken2",))
+
+    def by_variant(name):
+        dims, x = values[name]
+        return np.moveaxis(x, dims.index("planning"), 0)
+
+    second = values["broken2"][1] if "broken2" in values else None
+    return _survivability(
+        str(attrs.get("study_name", "study")),
+        [str(p) for p in values["planning"][1]],
+        _failure_keys(values["broken"][1], second),
+        {name: by_variant(name) for name in _SURVIVABILITY_VARS},
+    )
+
+
+def _survivability(study: str, names: list, keys: np.ndarray, arrays: dict) -> dict:
+    """The table of :func:`survivability` from NumPy: ``arrays[name]`` ``(planning, state)``."""
+    sim = arrays["simulated"][0].astype(bool)
+    cleans = arrays["clean"].astype(bool)
+    reacheds = arrays["reached_sp"].astype(bool)
+    times = arrays["recovery_time_s"].astype(float)
     order = list(dict.fromkeys(k for k, ok in zip(keys, sim, strict=True) if ok))
     order.sort(key=lambda k: (isinstance(k, str), tuple(map(int, str(k).split("-")))))
-    out = {"study": str(ds.attrs.get("study_name", "study")), "variants": {}}
+    out = {"study": study, "variants": {}}
     for i, name in enumerate(names):
         clean, reached, t = cleans[i], reacheds[i], times[i]
         rows = {}
