@@ -178,6 +178,16 @@ def test_variables_read_with_zarr_alone_are_the_datasets(reference):
     assert survivability_of_store(reference) == want and list(want["variants"]) == ["actuator"]
     with pytest.raises(StoreError, match="no variable 'nope'"):
         read_variables(reference, FORMAT, "study", ["nope"])
+    # Its 2-state chunks (at most 16 bytes) are stored raw: compressing a chunk that fits one
+    # 4 KiB block of the file system saves no disk (store.RAW_CHUNK_BYTES); bigger ones zstd.
+    import zarr
+
+    from jaxcable.io.store import RAW_CHUNK_BYTES, _compressors
+
+    group = zarr.open_group(str(reference), mode="r")
+    assert all(group[name].compressors == () for name in ds.data_vars)
+    assert _compressors((RAW_CHUNK_BYTES // 8,), np.float64) is None
+    assert _compressors((RAW_CHUNK_BYTES // 8 + 1,), np.float64) == "auto"
     code = (
         "import sys; from jaxcable.report.comparison import survivability_of_store as s; "
         f"s({str(reference)!r}); print([m for m in ('xarray', 'pandas') if m in sys.modules])"

@@ -309,6 +309,20 @@ def _create(path: Path, layout: ResultLayout):
     return zarr.Group(sync(_create_all(path, layout)))
 
 
+#: A chunk of at most this many bytes is stored raw, not compressed: its file takes one block
+#: of the file system (4 KiB) either way, so compression saves no disk, and it cost ~30 % of a
+#: chunk's write (zstd through zarr's codec pipeline: ~0.2 ms of a ~0.6 ms file write, for the
+#: ~80 files of each chunk of a study; the small study's 16-state chunks are 16-128 bytes).
+RAW_CHUNK_BYTES = 4096
+
+
+def _compressors(chunks, dtype):
+    """zarr's ``compressors`` for an array of ``chunks`` of ``dtype``: none for a chunk of at
+    most :data:`RAW_CHUNK_BYTES`, else zarr's default (zstd)."""
+    size = int(np.prod(chunks)) * np.dtype(dtype).itemsize
+    return None if size <= RAW_CHUNK_BYTES else "auto"
+
+
 async def _create_all(path: Path, layout: ResultLayout):
     from zarr.api import asynchronous as zarr_async
 
@@ -323,13 +337,15 @@ async def _create_all(path: Path, layout: ResultLayout):
         if name not in dims:
             coord_names.append(name)
         if isinstance(values, StateColumn):  # written by the chunks (write_chunk)
+            chunks = _coord_chunks(layout, dims, values.shape)
             arrays[name] = dict(
                 shape=values.shape,
-                chunks=_coord_chunks(layout, dims, values.shape),
+                chunks=chunks,
                 dtype=values.dtype,
                 fill_value=values.fill,
                 dimension_names=list(dims),
                 attributes=encode_attrs(attrs),
+                compressors=_compressors(chunks, values.dtype),
             )
             per_chunk.append(name)
             continue
@@ -354,6 +370,7 @@ async def _create_all(path: Path, layout: ResultLayout):
             fill_value=var.fill,
             dimension_names=list(layout.dims),
             attributes=encode_attrs(attrs),
+            compressors=_compressors(layout.plan.chunk, var.dtype),
         )
     made = await _all(group.create_array(n, **kw) for n, kw in arrays.items())
     made = dict(zip(arrays, made, strict=True))
