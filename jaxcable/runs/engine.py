@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import time
+import uuid
 from pathlib import Path
 
 from jaxcable.chunks import ResultLayout
@@ -109,6 +110,11 @@ def _units(source, layout: ResultLayout, todo) -> list[list[int]]:
     return [[int(k)] for k in todo] if units is None else units(layout, todo)
 
 
+def _source(source):
+    """The chunk source, as the result of a Dask task (:func:`_run_dask`)."""
+    return source
+
+
 def _dask_unit(source, path: str, layout: ResultLayout, unit: list[int], settings: dict) -> int:
     """One Dask task: compute the chunks of ``unit`` on the worker (one batch), write each one
     and record it done; returns the number of items written."""
@@ -153,11 +159,18 @@ def _run_dask(source, path, layout, todo, progress: Progress, target, client) ->
     with _dask_client(target, client) as c:
         # Before anything of jaxcable's reaches a worker: float64 and the compilation cache.
         c.register_plugin(JaxSettings(settings))
-        src = c.scatter(source, broadcast=True)
-        tag = layout.fingerprint[:12]
+        # The chunk source (a few kB: the spec, never the states) as a task of its own, not
+        # scattered: Dask cannot recompute scattered data, and a worker killed while it held
+        # the only copy (a broadcast that had not reached the other worker yet) cancelled
+        # every chunk of the run ("lose scattered data, which can't be recovered"; seen once
+        # in the suite's kill test). A task's result is computed again where it is lost. Keys
+        # unique to the run: a run after another of the same layout on the same client does
+        # not meet the keys the first one is still releasing.
+        run = f"jaxcable-{layout.fingerprint[:12]}-{uuid.uuid4().hex[:8]}"
+        src = c.submit(_source, source, key=f"{run}-source", pure=False)
         units = _units(source, layout, todo)
         futures = [
-            c.submit(_dask_unit, src, str(path), layout, u, settings, key=f"jaxcable-{tag}-{u[0]}")
+            c.submit(_dask_unit, src, str(path), layout, u, settings, key=f"{run}-{u[0]}")
             for u in units
         ]
         done = 0
