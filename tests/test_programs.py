@@ -259,24 +259,38 @@ def test_compiled_executables_are_kept_and_a_broken_one_is_replaced(tmp_path, fr
     program.write_bytes(b"not a program")  # not read while the executable answers
     with xla.keeping_programs(ProgramStore(folder)):
         _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)
-    # An executable that JAX's compilation cache answered is not written: serialized again it
-    # lacks its kernels (jaxlib 0.10: it loads, then fails when run with NOT_FOUND).
+    # An executable that JAX's compilation cache answered is written from the cache's entry
+    # (a program traced anew whose HLO the cache knows: an edit of the package that leaves the
+    # program as it was), and it runs.
     exe.unlink()
     fourth = ProgramStore(folder)
     with xla.keeping_programs(fourth):  # the damaged program exported again, the cache answers
         _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)
-    assert (fourth.exported, fourth.loaded) == (1, 0) and not exe.exists()
-    # Written anyway, it fails at its first call, and the program is compiled again instead.
+    assert (fourth.exported, fourth.loaded) == (1, 0) and exe.exists()
+    inode = exe.stat().st_ino  # (a file that failed when run is dropped and written anew)
+    fifth = ProgramStore(folder)
+    with xla.keeping_programs(fifth):  # that executable, not the exported program
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)
+    assert (fifth.exported, fifth.loaded) == (0, 1) and exe.stat().st_ino == inode
+    # Serialized again after its load instead (jaxlib 0.10: without its kernels), it loads,
+    # fails at its first call (NOT_FOUND), and the program is compiled again instead.
+    exe.unlink()
     exp = export.deserialize(bytearray(program.read_bytes()))
     compiled, _, fresh = programs.compile_exported(exp, jax.local_devices()[:1])
-    assert fresh is False  # the cache answered
+    assert isinstance(fresh, bytes) and len(fresh) > 1000  # the cache answered: its entry
     programs.keep_executable(exe, compiled)
-    assert exe.exists()
+    broken = exe.read_bytes()
     third = ProgramStore(folder)
     with xla.keeping_programs(third):
         _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)
         _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)  # and after
-    assert not exe.exists()  # dropped: it failed (our own file)
+    # Dropped (our own file), and written again from the cache's entry by the compilation that
+    # answered instead: it runs.
+    assert exe.exists() and exe.read_bytes() != broken
+    inode = exe.stat().st_ino
+    with xla.keeping_programs(ProgramStore(folder)):
+        _limits_equal(jc.accel_limits(robot, r, d, v, broken=1), ref)
+    assert exe.stat().st_ino == inode
 
 
 class _Unregistered(NamedTuple):  # an output type the exported form cannot name

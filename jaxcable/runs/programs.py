@@ -19,13 +19,19 @@ equals :func:`jaxcable.recovery.rollout.simulate_batch` bitwise). A file that ca
 is exported again; a batch whose program cannot be exported runs as before.
 
 Beside each program the store keeps its compiled executable (``exe/<key>-<host>.pkl``,
-:mod:`jax.experimental.serialize_executable`), written by the process that compiled it, so
-that a later process skips the lowering and JAX's compilation-cache lookup too (~0.4 s of
-the study's rollout, most of it Python holding the GIL while the main thread reads the study).
-Only an executable that this process compiled itself is written (an executable that JAX's
-compilation cache loaded serializes without its kernels: measured, it fails when run with
-``NOT_FOUND: Function ... not found``), detected by the cache's hit event in the compiling
-thread. ``<host>`` names the machine's architecture and CPU flags and ``XLA_FLAGS``, so a
+:mod:`jax.experimental.serialize_executable`), written by the process that compiled it (or
+loaded it from JAX's compilation cache, below), so that a later process skips the lowering
+and JAX's compilation-cache lookup too (~0.4 s of the study's rollout, most of it Python
+holding the GIL while the main thread reads the study).
+An executable that JAX's compilation cache answered is written from the cache's own entry
+(the bytes the compiling process serialized, found by the hit's key in JAX's log of the
+compiling thread): serialized again after its load it lacks its kernels (measured: it fails
+when run with ``NOT_FOUND: Function ... not found``). So a program traced anew whose
+compilation the cache still answers (an edit or an upgrade of the package that leaves the
+program as it was: a new key, the same HLO) gets its executable kept too; before, no run ever
+wrote one and every warm run loaded through the compilation cache (~0.5 s more of the small
+study's load). Where the entry cannot be read, nothing is written, as before. ``<host>``
+names the machine's architecture and CPU flags and ``XLA_FLAGS``, so a
 cache folder shared by unlike machines never runs another's code. A loaded executable's
 first call is awaited and checked; one that fails, or cannot be read, is replaced by the
 program's compilation as before.
@@ -52,9 +58,12 @@ small study's workspace test ~0.4 s against ~1.3 s.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
+import io
 import json
+import logging
 import os
 import pickle
 import platform
@@ -84,17 +93,62 @@ export.register_namedtuple_serialization(Limits, serialized_name="jaxcable.limit
 
 #: The format of a kept executable's file (changed: the file is ignored and written again).
 EXE_FORMAT = "jaxcable-executable/1"
-#: JAX's event for an executable loaded from its persistent compilation cache.
-_CACHE_HIT = "/jax/compilation_cache/cache_hits"
-_hits = threading.local()  # the count of that event in each thread
+#: JAX's logger of its persistent compilation cache's hits, and the start of the hit's message
+#: (its last argument is the entry's key).
+_COMPILER_LOG = "jax._src.compiler"
+_HIT_MESSAGE = "Persistent compilation cache hit"
+_log_lock = threading.Lock()
+_log_users = [0, logging.NOTSET]  # threads listening, the logger's level before the first
 
 
-def _on_event(event: str, **_) -> None:
-    if event == _CACHE_HIT:
-        _hits.count = getattr(_hits, "count", 0) + 1
+@contextlib.contextmanager
+def _cache_hits():
+    r"""The keys of the compilation cache's entries that answered compilations of this thread
+    meanwhile (a list, filled as they happen). JAX logs each hit at DEBUG (WARNING with
+    ``jax_log_compiles``); the logger is set to DEBUG while a thread listens, which JAX's own
+    handler (WARNING and above) does not print."""
+    logger = logging.getLogger(_COMPILER_LOG)
+    thread = threading.get_ident()
+    keys: list[str] = []
+
+    class Hits(logging.Handler):
+        def emit(self, record):
+            if record.thread == thread and str(record.msg).startswith(_HIT_MESSAGE):
+                keys.append(str(record.args[-1]))
+
+    handler = Hits(logging.DEBUG)
+    with _log_lock:
+        if _log_users[0] == 0:
+            _log_users[1] = logger.level
+            if logger.getEffectiveLevel() > logging.DEBUG:
+                logger.setLevel(logging.DEBUG)
+        _log_users[0] += 1
+        logger.addHandler(handler)
+    try:
+        yield keys
+    finally:
+        with _log_lock:
+            logger.removeHandler(handler)
+            _log_users[0] -= 1
+            if _log_users[0] == 0:
+                logger.setLevel(_log_users[1])
 
 
-jax.monitoring.register_event_listener(_on_event)
+def _cached_bytes(key: str, backend) -> bytes | None:
+    """The serialized executable of the compilation cache's entry ``key`` (JAX's own format:
+    compressed compile time and executable), or None where it cannot be read."""
+    try:
+        from jax._src import compilation_cache
+
+        cache = compilation_cache._get_cache(backend)
+        entry = None if cache is None else cache.get(key)
+        if entry is None:
+            return None
+        raw = compilation_cache.decompress_executable(entry)
+        return bytes(compilation_cache.extract_executable_and_time(raw)[0])
+    except Exception:  # noqa: BLE001 - another JAX's cache: the executable is not kept
+        return None
+
 
 #: JAX settings that change what a trace gives (part of a program's key).
 _TRACE_SETTINGS = (
@@ -343,8 +397,8 @@ def _compiled(exp, devices, exe: Path | None = None):
     leaves. The compilation cache answers a program compiled before; an executable this
     thread compiled itself is kept at ``exe`` (module docstring)."""
     compiled, shardings, fresh = compile_exported(exp, devices)
-    if exe is not None and fresh:
-        keep_executable(exe, compiled)
+    if exe is not None and fresh is not False:
+        keep_executable(exe, compiled, None if fresh is True else fresh)
 
     def call(xs):
         return compiled(*jax.device_put(list(xs), list(shardings)))  # one batched transfer
@@ -353,8 +407,9 @@ def _compiled(exp, devices, exe: Path | None = None):
 
 
 def compile_exported(exp, devices):
-    """``(compiled, input shardings, fresh)`` of :func:`_compiled`: ``fresh`` is whether this
-    thread compiled it (JAX's compilation cache did not answer)."""
+    """``(compiled, input shardings, fresh)`` of :func:`_compiled`: ``fresh`` is True where
+    this thread compiled it, the serialized executable of the compilation cache's entry where
+    the cache answered (:func:`_cached_bytes`), False where that entry cannot be read."""
     from jax.sharding import SingleDeviceSharding
 
     from jaxcable.parallel import batch_mesh
@@ -368,16 +423,51 @@ def compile_exported(exp, devices):
         for a, s in zip(exp.in_avals, shardings, strict=True)
     ]
     run = jax.jit(exp.call, compiler_options=dict(ROLLOUT_OPTIONS) or None)
-    hits = getattr(_hits, "count", 0)
-    compiled = run.lower(*specs).compile()
-    return compiled, shardings, getattr(_hits, "count", 0) == hits
+    with _cache_hits() as hits:
+        compiled = run.lower(*specs).compile()
+    if not hits:
+        return compiled, shardings, True
+    raw = _cached_bytes(hits[-1], devices[0].client)
+    return compiled, shardings, False if raw is None else raw
 
 
-def keep_executable(exe: Path, compiled) -> None:
-    """Write ``compiled`` (compiled by this process) to ``exe``; nothing where it cannot be
+class _Pickler(serialize_executable._JaxPjrtPickler):
+    """:mod:`jax.experimental.serialize_executable`'s pickler, with the executable's bytes
+    given (those of the compilation cache's entry) instead of serialized from the loaded one."""
+
+    def __init__(self, file, raw: bytes):
+        super().__init__(file)
+        self.raw = raw
+
+    def persistent_id(self, obj):
+        from jax._src.lib import xla_client
+
+        if isinstance(obj, xla_client.LoadedExecutable):
+            return ("exec", self.raw)
+        return super().persistent_id(obj)
+
+
+def _serialize(compiled, raw: bytes):
+    """``serialize_executable.serialize(compiled)`` with the executable's bytes ``raw`` (its
+    body, with :class:`_Pickler`)."""
+    unloaded = getattr(compiled._executable, "_unloaded_executable", None)
+    if unloaded is None or compiled._params.const_args:
+        raise ValueError("not serializable")
+    args_info_flat, in_tree = jax.tree_util.tree_flatten(compiled.args_info)
+    with io.BytesIO() as f:
+        _Pickler(f, raw).dump((unloaded, args_info_flat, compiled._no_kwargs))
+        return f.getvalue(), in_tree, compiled.out_tree
+
+
+def keep_executable(exe: Path, compiled, raw: bytes | None = None) -> None:
+    """Write ``compiled`` to ``exe``: compiled by this process, or (``raw``) loaded from the
+    compilation cache's entry whose executable ``raw`` is; nothing where it cannot be
     serialized."""
     try:
-        data, in_tree, out_tree = serialize_executable.serialize(compiled)
+        if raw is None:
+            data, in_tree, out_tree = serialize_executable.serialize(compiled)
+        else:
+            data, in_tree, out_tree = _serialize(compiled, raw)
         payload = pickle.dumps((EXE_FORMAT, data, in_tree, out_tree))
     except Exception:  # noqa: BLE001 - not serializable here: the program is compiled again
         return
