@@ -725,7 +725,7 @@ def read_variables(
     r"""The variables ``names`` of a store of format ``fmt``, read whole with Zarr alone:
     ``({name: (dimension names, NumPy array)}, the store's attributes)``, the values that
     :func:`open_result`'s dataset holds for these variables (xarray decodes nothing in a
-    store's arrays: the same dtypes and values, checked in tests/test_studies.py). For the
+    store's arrays: the same dtypes and values, checked in tests/test_runs.py). For the
     command line's short reports after a run, which then need neither xarray nor pandas (~1 s
     of imports on this project's 2-core machine). Checked as :func:`open_result`; the
     variables ``optional`` are read where the store holds them (absent from the result

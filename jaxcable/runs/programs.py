@@ -93,8 +93,20 @@ export.register_namedtuple_serialization(Limits, serialized_name="jaxcable.limit
 
 #: The format of a kept executable's file (changed: the file is ignored and written again).
 EXE_FORMAT = "jaxcable-executable/1"
-#: JAX's logger of its persistent compilation cache's hits, and the start of the hit's message
-#: (its last argument is the entry's key).
+#: JAX's event for an executable loaded from its persistent compilation cache (whether the
+#: cache answered: counted per thread), and its logger of the hits with the start of the hit's
+#: message (whose last argument is the entry's key: which entry answered).
+_CACHE_HIT = "/jax/compilation_cache/cache_hits"
+_hits = threading.local()  # the count of that event in each thread
+
+
+def _on_event(event: str, **_) -> None:
+    if event == _CACHE_HIT:
+        _hits.count = getattr(_hits, "count", 0) + 1
+
+
+jax.monitoring.register_event_listener(_on_event)
+
 _COMPILER_LOG = "jax._src.compiler"
 _HIT_MESSAGE = "Persistent compilation cache hit"
 _log_lock = threading.Lock()
@@ -423,39 +435,38 @@ def compile_exported(exp, devices):
         for a, s in zip(exp.in_avals, shardings, strict=True)
     ]
     run = jax.jit(exp.call, compiler_options=dict(ROLLOUT_OPTIONS) or None)
-    with _cache_hits() as hits:
+    before = getattr(_hits, "count", 0)
+    with _cache_hits() as keys:
         compiled = run.lower(*specs).compile()
-    if not hits:
+    # The event decides whether the cache answered (a log whose words changed must not make a
+    # loaded executable "fresh"); the logged key only says which entry.
+    if getattr(_hits, "count", 0) == before:
         return compiled, shardings, True
-    raw = _cached_bytes(hits[-1], devices[0].client)
+    raw = _cached_bytes(keys[-1], devices[0].client) if len(keys) == 1 else None
     return compiled, shardings, False if raw is None else raw
 
 
-class _Pickler(serialize_executable._JaxPjrtPickler):
-    """:mod:`jax.experimental.serialize_executable`'s pickler, with the executable's bytes
-    given (those of the compilation cache's entry) instead of serialized from the loaded one."""
-
-    def __init__(self, file, raw: bytes):
-        super().__init__(file)
-        self.raw = raw
-
-    def persistent_id(self, obj):
-        from jax._src.lib import xla_client
-
-        if isinstance(obj, xla_client.LoadedExecutable):
-            return ("exec", self.raw)
-        return super().persistent_id(obj)
-
-
 def _serialize(compiled, raw: bytes):
-    """``serialize_executable.serialize(compiled)`` with the executable's bytes ``raw`` (its
-    body, with :class:`_Pickler`)."""
+    """``serialize_executable.serialize(compiled)`` with the executable's bytes ``raw`` (those
+    of the compilation cache's entry) instead of bytes serialized from the loaded executable:
+    that function's body, with its pickler's ``persistent_id`` given ``raw`` (private names of
+    jaxlib 0.10; any error means no executable is kept)."""
+    from jax._src.lib import xla_client
+
+    base = serialize_executable._JaxPjrtPickler
+
+    class Pickler(base):
+        def persistent_id(self, obj):
+            if isinstance(obj, xla_client.LoadedExecutable):
+                return ("exec", raw)
+            return super().persistent_id(obj)
+
     unloaded = getattr(compiled._executable, "_unloaded_executable", None)
     if unloaded is None or compiled._params.const_args:
         raise ValueError("not serializable")
     args_info_flat, in_tree = jax.tree_util.tree_flatten(compiled.args_info)
     with io.BytesIO() as f:
-        _Pickler(f, raw).dump((unloaded, args_info_flat, compiled._no_kwargs))
+        Pickler(f).dump((unloaded, args_info_flat, compiled._no_kwargs))
         return f.getvalue(), in_tree, compiled.out_tree
 
 
