@@ -24,14 +24,14 @@ loaded it from JAX's compilation cache, below), so that a later process skips th
 and JAX's compilation-cache lookup too (~0.4 s of the study's rollout, most of it Python
 holding the GIL while the main thread reads the study).
 An executable that JAX's compilation cache answered is written from the cache's own entry
-(the bytes the compiling process serialized, found by the hit's key in JAX's log of the
-compiling thread): serialized again after its load it lacks its kernels (measured: it fails
-when run with ``NOT_FOUND: Function ... not found``). So a program traced anew whose
-compilation the cache still answers (an edit or an upgrade of the package that leaves the
-program as it was: a new key, the same HLO) gets its executable kept too; before, no run ever
-wrote one and every warm run loaded through the compilation cache (~0.5 s more of the small
-study's load). Where the entry cannot be read, nothing is written, as before. ``<host>``
-names the machine's architecture and CPU flags and ``XLA_FLAGS``, so a
+(the bytes the compiling process serialized, found by the hit's key, recorded in the
+compiling thread: :func:`_record_hit_keys`): serialized again after its load it lacks its
+kernels (measured: it fails when run with ``NOT_FOUND: Function ... not found``). So a
+program traced anew whose compilation the cache still answers (an edit or an upgrade of the
+package that leaves the program as it was: a new key, the same HLO) gets its executable kept
+too; before, no run ever wrote one and every warm run loaded through the compilation cache
+(~0.5 s more of the small study's load). Where the entry cannot be read, nothing is written,
+as before. ``<host>`` names the machine's architecture and CPU flags and ``XLA_FLAGS``, so a
 cache folder shared by unlike machines never runs another's code. A loaded executable's
 first call is awaited and checked; one that fails, or cannot be read, is replaced by the
 program's compilation as before.
@@ -58,12 +58,10 @@ small study's workspace test ~0.4 s against ~1.3 s.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import hashlib
 import io
 import json
-import logging
 import os
 import pickle
 import platform
@@ -94,10 +92,9 @@ export.register_namedtuple_serialization(Limits, serialized_name="jaxcable.limit
 #: The format of a kept executable's file (changed: the file is ignored and written again).
 EXE_FORMAT = "jaxcable-executable/1"
 #: JAX's event for an executable loaded from its persistent compilation cache (whether the
-#: cache answered: counted per thread), and its logger of the hits with the start of the hit's
-#: message (whose last argument is the entry's key: which entry answered).
+#: cache answered: counted per thread).
 _CACHE_HIT = "/jax/compilation_cache/cache_hits"
-_hits = threading.local()  # the count of that event in each thread
+_hits = threading.local()  # the count of that event in each thread, and the last hit's key
 
 
 def _on_event(event: str, **_) -> None:
@@ -107,43 +104,31 @@ def _on_event(event: str, **_) -> None:
 
 jax.monitoring.register_event_listener(_on_event)
 
-_COMPILER_LOG = "jax._src.compiler"
-_HIT_MESSAGE = "Persistent compilation cache hit"
-_log_lock = threading.Lock()
-_log_users = [0, logging.NOTSET]  # threads listening, the logger's level before the first
 
-
-@contextlib.contextmanager
-def _cache_hits():
-    r"""The keys of the compilation cache's entries that answered compilations of this thread
-    meanwhile (a list, filled as they happen). JAX logs each hit at DEBUG (WARNING with
-    ``jax_log_compiles``); the logger is set to DEBUG while a thread listens, which JAX's own
-    handler (WARNING and above) does not print."""
-    logger = logging.getLogger(_COMPILER_LOG)
-    thread = threading.get_ident()
-    keys: list[str] = []
-
-    class Hits(logging.Handler):
-        def emit(self, record):
-            if record.thread == thread and str(record.msg).startswith(_HIT_MESSAGE):
-                keys.append(str(record.args[-1]))
-
-    handler = Hits(logging.DEBUG)
-    with _log_lock:
-        if _log_users[0] == 0:
-            _log_users[1] = logger.level
-            if logger.getEffectiveLevel() > logging.DEBUG:
-                logger.setLevel(logging.DEBUG)
-        _log_users[0] += 1
-        logger.addHandler(handler)
+def _record_hit_keys() -> None:
+    r"""Record, per thread, the key of the compilation cache's entry that answered (which
+    entry: the event above says only that one did). JAX hands it to the function that logs
+    the hit (``jax._src.compiler.log_persistent_cache_hit``, private), wrapped here once; its
+    log is left as it is (no logger level changed: a notebook's ``logging.basicConfig`` would
+    print JAX's DEBUG lines). Without that function no key is recorded, and an executable the
+    cache answered is not kept (as before)."""
     try:
-        yield keys
-    finally:
-        with _log_lock:
-            logger.removeHandler(handler)
-            _log_users[0] -= 1
-            if _log_users[0] == 0:
-                logger.setLevel(_log_users[1])
+        from jax._src import compiler
+    except ImportError:
+        return
+    log = getattr(compiler, "log_persistent_cache_hit", None)
+    if log is None or getattr(log, "_jaxcable", False):
+        return
+
+    def logged(module_name, cache_key, *args, **kwargs):
+        _hits.key = str(cache_key)
+        return log(module_name, cache_key, *args, **kwargs)
+
+    logged._jaxcable = True
+    compiler.log_persistent_cache_hit = logged
+
+
+_record_hit_keys()
 
 
 def _cached_bytes(key: str, backend) -> bytes | None:
@@ -435,14 +420,13 @@ def compile_exported(exp, devices):
         for a, s in zip(exp.in_avals, shardings, strict=True)
     ]
     run = jax.jit(exp.call, compiler_options=dict(ROLLOUT_OPTIONS) or None)
-    before = getattr(_hits, "count", 0)
-    with _cache_hits() as keys:
-        compiled = run.lower(*specs).compile()
-    # The event decides whether the cache answered (a log whose words changed must not make a
-    # loaded executable "fresh"); the logged key only says which entry.
-    if getattr(_hits, "count", 0) == before:
+    before, _hits.key = getattr(_hits, "count", 0), None
+    compiled = run.lower(*specs).compile()
+    # The event decides whether the cache answered; the recorded key only says which entry.
+    hits, key = getattr(_hits, "count", 0) - before, _hits.key
+    if hits == 0:
         return compiled, shardings, True
-    raw = _cached_bytes(keys[-1], devices[0].client) if len(keys) == 1 else None
+    raw = _cached_bytes(key, devices[0].client) if hits == 1 and key is not None else None
     return compiled, shardings, False if raw is None else raw
 
 
