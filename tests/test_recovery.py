@@ -19,6 +19,7 @@ from jaxcable.cli import main
 from jaxcable.errors import ConfigError
 from jaxcable.io import load_case
 from jaxcable.limits import slice_barycentre, static_equilibrium
+from jaxcable.model.vectors import insert_live, pairs, select_live
 from jaxcable.recovery import Settings, line_rollout, simulate
 from jaxcable.recovery import planner as pl
 from jaxcable.recovery.connecting import connect_iterative, connect_lp, moving_frame
@@ -384,8 +385,75 @@ SEARCH_CASES = (
 )
 
 
+def test_gather_free_pairs_and_live_cables_equal_the_indexed_ones():
+    """The connecting LP's gather-free helpers: :func:`pairs` gives ``x[i], x[j]`` for
+    ``numpy.triu_indices`` (batched rows too), :func:`insert_live` puts the live cables back
+    at their indices, with the fill at the broken one, for a traced ``broken``."""
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(5, 13)))
+    i, j = np.triu_indices(13, k=1)
+    xi, xj = pairs(x)
+    np.testing.assert_array_equal(np.asarray(xi), np.asarray(x)[:, i])
+    np.testing.assert_array_equal(np.asarray(xj), np.asarray(x)[:, j])
+    vals = jnp.asarray([11.0, 22.0, 33.0])
+
+    @jax.jit
+    def back(b):
+        full = jnp.stack(insert_live(list(vals), b, jnp.asarray(-1.0)))
+        return full, jnp.stack(select_live(list(full), b))
+
+    for b in range(4):
+        full, live = back(jnp.int32(b))
+        want = np.insert(np.asarray(vals), b, -1.0)
+        np.testing.assert_array_equal(np.asarray(full), want)
+        np.testing.assert_array_equal(np.asarray(live), np.asarray(vals))
+
+
+@pytest.mark.parametrize("candidates", [3, 7, 10])
+def test_grouped_search_takes_the_first_admissible_law_of_the_whole_order(candidates):
+    """The search checks ``DURATIONS_PER_CHECK`` durations (all their laws) per iteration: on a
+    batch of limits and speeds, its law is the exhaustive rule's (every law checked: the
+    shortest admissible ``T`` first, then the earlier ``a0``), for numbers of durations that
+    the groups divide and that they do not (the last group's extra duration is no candidate),
+    with the winner in the first and in a later slot of a group, and where none is
+    admissible."""
+    e = jnp.array([1.85, 0.55, 0.4]) - SP
+    e = e / jnp.linalg.norm(e)
+    rng = np.random.default_rng(candidates)
+    n = 160
+    lo = jnp.asarray(rng.uniform(-5.0, -0.05, n))
+    hi = jnp.asarray(rng.uniform(0.05, 5.0, n))
+    speed = jnp.asarray(rng.uniform(-1.8, 0.3, n))
+    dist = jnp.asarray(rng.uniform(0.2, 1.5, n))
+
+    def one(lo_, hi_, s_, d_):
+        fn = _linear(lo_, hi_)
+        r, v = SP + d_ * e, s_ * e
+        plan, ok = pl.line_plan_checked(fn, r, v, SP, 0.0, candidates=candidates)
+        _, a0s, Ts, check = pl._search(fn, r, v, SP, 0.0, candidates, 16, 0, 1, None)
+        grid = jax.vmap(lambda T: jax.vmap(lambda a: check(a, T)[0])(a0s))(Ts)  # (T, a0)
+        return plan.T, plan.mode, ok, grid, Ts
+
+    T, mode, ok, grid, Ts = jax.jit(jax.vmap(one))(lo, hi, speed, dist)
+    grid, firsts = np.asarray(grid), []
+    for b in range(n):
+        flat = grid[b].reshape(-1)  # T-major: every a0 of the shortest T, then the next T
+        if flat.any():
+            k = int(np.argmax(flat))
+            firsts.append(k)
+            assert bool(ok[b]) and int(mode[b]) == pl.FOLLOW
+            assert float(T[b]) == float(Ts[b, k // 4]), (b, k)
+        else:
+            assert not bool(ok[b]) and int(mode[b]) == pl.BRAKE
+    slots = {(k // 4) % pl.DURATIONS_PER_CHECK for k in firsts}
+    assert slots == set(range(pl.DURATIONS_PER_CHECK)), slots  # both slots of a group won
+    assert len(firsts) < n  # and some searches found none
+    # A winner after the first group (with 3 durations: in the last group, whose second
+    # duration does not exist).
+    assert any(k >= 4 * pl.DURATIONS_PER_CHECK for k in firsts)
+
+
 def test_search_checks_the_candidates_in_order_and_takes_the_first_admissible():
-    """The plan's search (one law per iteration of a while loop, stopping at the first
+    """The plan's search (laws in groups per iteration of a while loop, stopping at the first
     admissible one) gives the law of the exhaustive rule: every candidate checked, the
     shortest admissible ``T`` first, then the earlier ``a0``; its starting limits, given or
     evaluated inside, give the same plan; the new line's first step with them equals the step

@@ -154,6 +154,31 @@ def select_live(xs: Sequence, broken: jax.Array | None) -> list:
     ]
 
 
+def insert_live(xs: Sequence, broken: jax.Array, fill) -> list:
+    r"""The inverse of :func:`select_live`: ``m - 1`` live entries back to ``m`` per-cable
+    entries, ``fill`` at ``broken`` (traced), a select per entry (no scatter)."""
+    n = len(xs)
+    out = []
+    for c in range(n + 1):
+        here = xs[c] if c < n else fill  # entry c of the live list (c < broken)
+        before = xs[c - 1] if c > 0 else fill  # entry c - 1 (c > broken)
+        out.append(jnp.where(c == broken, fill, jnp.where(c < broken, here, before)))
+    return out
+
+
+def pairs(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    r"""``(x[..., i], x[..., j])`` for every pair ``i < j`` of the last axis, in the order of
+    ``numpy.triu_indices(n, 1)``, from static slices (a gather with constant indices is a
+    gather kernel on XLA:CPU; slices and their concatenation fuse into the consumer)."""
+    n = x.shape[-1]
+    lead = x.shape[:-1]
+    xi = jnp.concatenate(
+        [jnp.broadcast_to(x[..., k : k + 1], lead + (n - 1 - k,)) for k in range(n - 1)], axis=-1
+    )
+    xj = jnp.concatenate([x[..., k + 1 :] for k in range(n - 1)], axis=-1)
+    return xi, xj
+
+
 def vsum(xs):
     """The sum of a short list of arrays, unrolled (elementwise adds)."""
     return functools.reduce(jnp.add, xs)

@@ -38,7 +38,7 @@ from jaxcable.errors import InputError
 from jaxcable.limits.api import Limits, planning_limits
 from jaxcable.limits.exact import actuator_flag, pick_actuator
 from jaxcable.model.robot import CableRobot, motor_speed, speed_torque_bounds
-from jaxcable.model.vectors import cross3, mdot, safe_sqrt, solve3
+from jaxcable.model.vectors import cross3, insert_live, mdot, pairs, safe_sqrt, select_live, solve3
 
 __all__ = ["Connect", "moving_frame", "connect_lp", "connect_iterative", "live_indices"]
 
@@ -92,12 +92,15 @@ def _live_data(robot: CableRobot, r, v, broken):
             f"broken); this robot has {m} cables",
             field="anchors",
         )
-    idx = live_indices(m, broken)
-    vec = robot.anchors[idx] - r[None, :]
+
+    def live(x):  # x[live_indices(m, broken)] by selects (a traced gather is a kernel)
+        return jnp.stack(select_live([x[c] for c in range(m)], broken))
+
+    vec = live(robot.anchors) - r[None, :]
     length = jnp.sqrt(mdot(vec, vec))
     u = vec / length[:, None]  # (3 live, 3): rows u_l (eq. 1)
     par = {
-        f: getattr(robot, f)[idx]
+        f: live(getattr(robot, f))
         for f in ("tau_min", "tau_max", "rho", "jm", "b", "c_min", "c_max", "omega_0", "p_max")
     }
     k = par["jm"] / par["rho"]
@@ -108,7 +111,13 @@ def _live_data(robot: CableRobot, r, v, broken):
     )
     udot_v = -(mdot(v, v) - uv * uv) / length  # u'.v (eq. 13)
     kappa = k * udot_v + par["b"] / par["rho"] * uv  # c = -k u.r'' - kappa - rho tau (eq. 7)
-    return idx, u, par, k, kappa
+    return u, par, k, kappa
+
+
+def _all_cables(tau_live, broken):
+    """The live cables' ``tau_live`` (3,) as ``(m,)`` with 0 at ``broken`` (selects, no scatter)."""
+    zero = jnp.zeros((), tau_live.dtype)
+    return jnp.stack(insert_live([tau_live[j] for j in range(tau_live.shape[0])], broken, zero))
 
 
 def _vertex_rtol(dtype) -> float:
@@ -130,7 +139,7 @@ def connect_lp(robot: CableRobot, r, v, sp, broken, *, actuator=True) -> Connect
     ``actuator``: a bool, or a traced boolean shared by the batch (the planning variant as
     data; :mod:`jaxcable.limits.exact`)."""
     d, y, _, _ = moving_frame(r, v, sp)
-    idx, u, par, k, kappa = _live_data(robot, r, v, broken)
+    u, par, k, kappa = _live_data(robot, r, v, broken)
     mg = robot.mass * robot.gravity
     tg, td, ty = _tensions(u, -mg), _tensions(u, d), _tensions(u, y)
     # Rows alpha p + beta q <= gamma over (p, q) = (f.x', f.y').
@@ -151,14 +160,14 @@ def connect_lp(robot: CableRobot, r, v, sp, broken, *, actuator=True) -> Connect
     alpha = jnp.concatenate([x[0] for x in rows] + [jnp.array([-1.0], r.dtype)])
     beta = jnp.concatenate([x[1] for x in rows] + [jnp.array([0.0], r.dtype)])
     gamma = jnp.concatenate([x[2] for x in rows] + [jnp.array([0.0], r.dtype)])
-    n = alpha.shape[0]
-    i, j = jnp.triu_indices(n, k=1)
-    det = alpha[i] * beta[j] - alpha[j] * beta[i]
-    scale = jnp.sqrt((alpha[i] ** 2 + beta[i] ** 2) * (alpha[j] ** 2 + beta[j] ** 2))
+    # Every pair of rows (i < j) meets at a vertex candidate.
+    (a_i, a_j), (b_i, b_j), (g_i, g_j) = pairs(alpha), pairs(beta), pairs(gamma)
+    det = a_i * b_j - a_j * b_i
+    scale = jnp.sqrt((a_i**2 + b_i**2) * (a_j**2 + b_j**2))
     good = jnp.abs(det) > 1e-12 * scale
     det_s = jnp.where(good, det, 1.0)  # safe: no inf/NaN in unselected vertices (gradients)
-    p = (gamma[i] * beta[j] - gamma[j] * beta[i]) / det_s
-    q = (alpha[i] * gamma[j] - alpha[j] * gamma[i]) / det_s
+    p = (g_i * b_j - g_j * b_i) / det_s
+    q = (a_i * g_j - a_j * g_i) / det_s
     slack = gamma[None, :] - alpha[None, :] * p[:, None] - beta[None, :] * q[:, None]
     tol = _vertex_rtol(r.dtype) * (1.0 + jnp.abs(gamma))[None, :]
     feasible = good & jnp.all(slack >= -tol, axis=1)
@@ -168,7 +177,7 @@ def connect_lp(robot: CableRobot, r, v, sp, broken, *, actuator=True) -> Connect
     pb, qb = jnp.where(ok, p[best], 0.0), jnp.where(ok, q[best], 0.0)
     force = jnp.where(ok, pb * d + qb * y, 0.0 * d)
     tau_live = tg + pb * td + qb * ty
-    tau = jnp.zeros(robot.n_cables, r.dtype).at[idx].set(jnp.where(ok, tau_live, 0.0))
+    tau = _all_cables(jnp.where(ok, tau_live, 0.0), broken)
     return Connect(
         force=force,
         tau=tau,
@@ -202,7 +211,7 @@ def connect_iterative(
             f"angles: expected at least 2 rotations to try, got {angles}", field="angles"
         )
     d, y, _, _ = moving_frame(r, v, sp)
-    idx, u, par, k, kappa = _live_data(robot, r, v, broken)
+    u, par, k, kappa = _live_data(robot, r, v, broken)
     phi = (jnp.pi / 2) * (1.0 - jnp.arange(angles, dtype=r.dtype) / (angles - 1))
     dirs = jnp.cos(phi)[:, None] * d[None, :] - jnp.sin(phi)[:, None] * y[None, :]
     fast, exact = _fast_and_exact(robot, r, dirs, v, jnp.asarray(broken))
@@ -226,7 +235,7 @@ def connect_iterative(
     f_fb = robot.mass * a_fb * dirs[fb]
     f = jnp.where(found, force[first], f_fb)
     tau_live = _tensions(u, f - mg)
-    tau_all = jnp.zeros(robot.n_cables, r.dtype).at[idx].set(tau_live)
+    tau_all = _all_cables(tau_live, broken)
     return Connect(
         force=f,
         tau=tau_all,

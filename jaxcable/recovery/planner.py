@@ -100,6 +100,15 @@ OVERSHOOT_TOL = 5e-3
 #: take P where P_MARGIN sv^2 / (2 D) <= |lo|: a deviation that makes the paper's claim that the
 #: last section is feasible true for constant limits.
 P_MARGIN = 1.4
+#: Candidate durations whose laws :func:`line_plan_checked` checks per iteration of its search
+#: (every ``a0`` of each). In a batch rollout's planning events (1,024 paper-case states) a
+#: search took 28 one-law iterations per block of events on average (a fifth of the searches
+#: found no admissible law and checked all 40; most others stopped at the second duration),
+#: and an iteration's fixed cost (a few kernels over a block of 8 samples) was ~a third of a
+#: one-law iteration's. Two durations (8 laws) per iteration measured fastest (``/tmp``
+#: micro-benchmark, 8 samples): 0.55x the time of a law at a time where none is admissible,
+#: 1.0x where the second duration's first law is; 4 laws 0.61x, 20 laws 0.51x and 1.0x.
+DURATIONS_PER_CHECK = 2
 #: Added to the longest candidate duration of :func:`line_plan_checked` [s].
 T_EXTRA = 2.0
 #: Smallest a0 [m/s^2] used to size T when the limit at half distance is not positive.
@@ -282,12 +291,14 @@ def line_plan_checked(
     mode ``BRAKE`` (the acceleration at its lower limit) with the paper's first law kept for
     reference. ``limits``: the :func:`search_limits` of this plan, if already evaluated.
 
-    The candidates are checked in that order (shortest ``T`` first, then ``a0``), one law per
-    iteration of a ``lax.while_loop`` that stops at the first admissible one: the paper's law
-    first, so that where it is admissible the plan costs its ``samples`` limit evaluations
-    (plus the two of :func:`search_limits`), and ``4 * candidates * samples`` where none is.
-    Under ``jax.vmap`` the loop runs until every sample of the batch has found its law (the
-    others' results are kept). One check in the program, whatever the number of candidates:
+    The candidates are checked in that order (shortest ``T`` first, then ``a0``), and the
+    first admissible one wins. A ``lax.while_loop`` checks :data:`DURATIONS_PER_CHECK`
+    durations per iteration (the laws of every ``a0`` of each: ``8 * samples`` limit
+    evaluations) and stops at the first iteration that holds an admissible law; the first of
+    them in the order is chosen, so the choice is that of checking one law at a time. Where no
+    law is admissible the loop checks all ``4 * candidates * samples`` points. Under
+    ``jax.vmap`` the loop runs until every sample of the batch has found its law (the others'
+    results are kept). One check in the program, whatever the number of candidates:
     each call site of the limits kernel is a few thousand instructions, times the planning
     variants. The search is a yes or no: only the chosen law's polynomial carries a derivative
     (the loop's own inputs are stopped), so ``jax.grad`` goes through the plan."""
@@ -296,18 +307,24 @@ def line_plan_checked(
     )
     n_a = a0s.shape[0]
     a0s_s, Ts_s = jax.lax.stop_gradient(a0s), jax.lax.stop_gradient(Ts)
+    per = DURATIONS_PER_CHECK
 
     def body(carry):
-        k, _ = carry
-        ok, _ = check(a0s_s[k % n_a], Ts_s[k // n_a])  # T-major: every a0 of a T, then the next
-        return k + 1, ok
+        it, _, _ = carry
+        # This iteration's durations; past the last one (``candidates`` not a multiple of
+        # ``per``), the last again: it comes after itself in the order, so it never wins.
+        j = jnp.minimum(it * per + jnp.arange(per, dtype=jnp.int32), candidates - 1)
+        ok = jax.vmap(lambda jj: jax.vmap(lambda a: check(a, Ts_s[jj])[0])(a0s_s))(j)
+        ok = ok.reshape(-1)  # T-major (every a0 of a T, then the next), as one at a time
+        return it + 1, jnp.any(ok), it * (per * n_a) + jnp.argmax(ok).astype(jnp.int32)
 
     def more(carry):
-        k, ok = carry
-        return (k < n_a * candidates) & ~ok
+        it, found, _ = carry
+        return (it * per < candidates) & ~found
 
-    k, found = jax.lax.while_loop(more, body, (jnp.zeros((), jnp.int32), jnp.zeros((), bool)))
-    k = jnp.where(found, k - 1, 0)  # the admissible law (none: the paper's, kept for reference)
+    zero = jnp.zeros((), jnp.int32)
+    _, found, k = jax.lax.while_loop(more, body, (zero, jnp.zeros((), bool), zero))
+    k = jnp.where(found, k, 0)  # the admissible law (none: the paper's, kept for reference)
     i, j = k % n_a, k // n_a
     c = quintic(jnp.zeros((), r.dtype), mdot(v, base.d), a0s[i], base.length, Ts[j])
     return _chosen(base, found, c, Ts[j]), found

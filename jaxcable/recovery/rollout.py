@@ -488,8 +488,9 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
     velocity, then advance the new line) or the end effector stopped off the SP (plan from
     rest at the stop). At most one plan per sample and step, in one masked pass: the search's
     starting limits (2 limit evaluations, also the new line's first step's), then the
-    candidate laws in order until one is admissible (16 evaluations each: the paper's law
-    alone where it is admissible, up to 640; :func:`line_plan_checked`)."""
+    candidate laws in order until one is admissible (16 evaluations each, 8 laws at a time:
+    128 where one of the two shortest durations has an admissible law, up to 640;
+    :func:`line_plan_checked`)."""
     robot, settings, t, block = ctx.robot, ctx.settings, ctx.t, ctx.block
     kwargs = _line_kwargs(settings)
     m, delay = robot.n_cables, settings.detection_delay
