@@ -29,7 +29,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-__all__ = ["masked_map", "default_block", "tiled_vmap", "TILE"]
+__all__ = ["masked_map", "default_block", "tiled_vmap", "TILE", "computed_once"]
 
 #: Samples per block of :func:`masked_map`: large enough that a step with many events (a
 #: batch whose failures share one time) takes few blocks, small enough that a step with one
@@ -86,6 +86,25 @@ def tiled_vmap(fn: Callable[..., Any], args: Sequence[jax.Array], tile: int | No
         )
 
     return jax.lax.fori_loop(0, k, step, init)
+
+
+def computed_once(tree: Any, live: jax.Array) -> Any:
+    r"""``tree`` itself, computed once into buffers: the result of a ``lax.cond`` on ``live``, a
+    traced boolean scalar that is True wherever this is called but that XLA cannot fold (the
+    other branch gives zeros and never runs).
+
+    XLA:CPU fuses a cheap elementwise value into each of its consumers and computes it again
+    there: no buffer is written for it. A stage output read by several later stages is then
+    computed again in each, from all of its inputs: in the batch rollout, the command's
+    tension distribution and motor torques (eq. 7) were computed again inside the metric
+    update's row stacks (their largest kernels, ~13 % of a step's samples) and the plant's
+    substeps. A branch's results are buffers, so the consumers read them.
+    ``jax.lax.optimization_barrier`` does not do this on XLA:CPU (its barriers are removed
+    before fusion). Values and derivatives are those of ``tree`` (under ``jax.vmap`` with
+    ``live`` unbatched the branch stays a branch)."""
+    return jax.lax.cond(
+        live, lambda t: t, lambda t: jax.tree_util.tree_map(jnp.zeros_like, t), tree
+    )
 
 
 def default_block(batch: int) -> int:

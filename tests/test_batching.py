@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcable.batching import masked_map, tiled_vmap
+from jaxcable.batching import computed_once, masked_map, tiled_vmap
 
 
 def _fn(x, y):
@@ -150,3 +150,31 @@ def test_transforms_go_through_the_tiles():
     np.testing.assert_allclose(np.asarray(got["a"]), np.asarray(want["a"]), rtol=1e-14)
     with pytest.raises(ValueError, match="tile"):
         tiled_vmap(_sample, (x, y), 0)
+
+
+def test_computed_once_is_the_value_and_survives_xla():
+    """:func:`computed_once` returns its tree (values, derivatives, under ``jit`` and an outer
+    ``vmap``), and XLA keeps its branch: the compiled program still holds the conditional
+    (were it folded away, the consumers would fuse the producers in again)."""
+    x = jnp.linspace(-1.0, 2.0, 12).reshape(3, 4)
+
+    def f(x, t):
+        y = computed_once({"a": jnp.sin(x) * 2.0 + x, "b": x > 0}, t >= 0)
+        return jnp.sum(y["a"] * y["b"]) + jnp.max(y["a"])
+
+    def plain(x):
+        a = jnp.sin(x) * 2.0 + x
+        return jnp.sum(a * (x > 0)) + jnp.max(a)
+
+    t = jnp.asarray(0.25)
+    np.testing.assert_array_equal(np.asarray(jax.jit(f)(x, t)), np.asarray(jax.jit(plain)(x)))
+    np.testing.assert_allclose(
+        np.asarray(jax.grad(f)(x, t)), np.asarray(jax.grad(plain)(x)), rtol=1e-15
+    )
+    np.testing.assert_allclose(
+        np.asarray(jax.vmap(f, in_axes=(0, None))(x, t)),
+        np.asarray(jax.vmap(plain)(x)),
+        rtol=1e-15,
+    )
+    hlo = jax.jit(f).lower(x, t).compile().as_text()
+    assert "conditional(" in hlo, "XLA folded the branch of computed_once away"

@@ -71,7 +71,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxcable.batching import default_block, masked_map
+from jaxcable.batching import computed_once, default_block, masked_map
 from jaxcable.limits.api import planning_limits
 from jaxcable.model.kinematics import direct_kinematics, unit_vectors
 from jaxcable.model.robot import CableRobot, check_two_broken, motor_speed, torque_bounds
@@ -914,12 +914,17 @@ def _step(ctx: StepContext, cases, l0, carry: Carry, record: bool, sensed: Sense
         lout = plan_events(ctx, cases, carry, sensed)
     with jax.named_scope("transition"):
         tr = _vm(lambda cr, s, lo: transition(ctx, cr, s, lo))(carry, sensed, lout)
+    # Read by the connecting path, the command, the metrics and the carry: computed once.
+    tr = computed_once(tr, ctx.t >= 0)
     with jax.named_scope("connecting_path"):
         conn = connecting_path(ctx, cases, sensed, tr)
     with jax.named_scope("command"):
         cmd = _vm(lambda c, s, tr_, a, cn: command(ctx, c, s, tr_, a, cn))(
             cases, sensed, tr, lout.a_along, conn
         )
+    # Read by the plant and the metrics: computed once (without, its tension distribution and
+    # torques were computed again inside the metric update's kernels: ~15 % of a step).
+    cmd = computed_once(cmd, ctx.t >= 0)
     with jax.named_scope("plant_substeps"):
         pl = plant_substeps(ctx, cases, l0, carry, cmd)
     with jax.named_scope("update_metrics"):
