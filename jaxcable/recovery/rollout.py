@@ -475,6 +475,16 @@ def _line_kwargs(settings):
 BATCH = -1
 
 
+#: Samples per block of the planning pass of :func:`plan_events` (at most the rollout's
+#: ``block``). Its candidate search is a ``lax.while_loop``, which under ``jax.vmap`` runs
+#: until every sample of the block has its law: in a block of 8, one sample whose search finds
+#: no admissible law (all 5 iterations) held the others, most of which stop after 1 or 2, and
+#: most blocks held 2-3 events and 5-6 copies. Blocks of 2: 0.87x and 0.95x the rollout's time
+#: of blocks of 8 and of 4 (``benchmarks/rollout_rate.py``, 10-12 paired rounds each); blocks
+#: of 1 ran as fast as blocks of 2 (0.99x).
+PLAN_BLOCK = 2
+
+
 def _vm(f):
     """``f`` (one sample) over the batch axis of every argument and result."""
     return jax.vmap(f, in_axes=BATCH, out_axes=BATCH)
@@ -543,7 +553,7 @@ def plan_events(ctx: StepContext, cases, carry: Carry, sensed: Sensed) -> LineSt
         back = line_replan(adv_, plan, t)  # stopped off the SP: the way back from rest
         return jax.tree_util.tree_map(lambda a, b: jnp.where(s.end_connect, a, b), started, back)
 
-    return masked_map(event, need, (cases, sensed, adv), adv, block, axis=BATCH)
+    return masked_map(event, need, (cases, sensed, adv), adv, min(PLAN_BLOCK, block), axis=BATCH)
 
 
 def transition(ctx: StepContext, carry: Carry, s: Sensed, lo: LineStep) -> Transition:
@@ -1006,7 +1016,8 @@ def rollout(
     leading axis ``B``, and (``record=True``) the
     :class:`~jaxcable.recovery.types.Trajectory` with axes ``(B, steps, ...)``, else None.
     ``block``: the block size of the event-driven parts (:func:`jaxcable.batching.masked_map`;
-    default from the batch size). Jitted; ``jax.grad`` / ``jax.jacfwd`` go through it.
+    default from the batch size; the planning pass takes at most :data:`PLAN_BLOCK`).
+    Jitted; ``jax.grad`` / ``jax.jacfwd`` go through it.
     """
     cases = _as_batch(robot, cases)
     if cases.broken2 is not None:  # shapes are static: refused before tracing
