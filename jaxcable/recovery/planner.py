@@ -314,8 +314,9 @@ def line_plan_checked(
         # This iteration's durations; past the last one (``candidates`` not a multiple of
         # ``per``), the last again: it comes after itself in the order, so it never wins.
         j = jnp.minimum(it * per + jnp.arange(per, dtype=jnp.int32), candidates - 1)
-        ok = jax.vmap(lambda jj: jax.vmap(lambda a: check(a, Ts_s[jj])[0])(a0s_s))(j)
-        ok = ok.reshape(-1)  # T-major (every a0 of a T, then the next), as one at a time
+        # T-major (every a0 of a T, then the next), as one law at a time would check them.
+        a_k, T_k = jnp.tile(a0s_s, per), jnp.repeat(Ts_s[j], n_a)
+        ok = jax.vmap(lambda a, T: check(a, T)[0])(a_k, T_k)
         return it + 1, jnp.any(ok), it * (per * n_a) + jnp.argmax(ok).astype(jnp.int32)
 
     def more(carry):
