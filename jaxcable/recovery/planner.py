@@ -106,8 +106,10 @@ P_MARGIN = 1.4
 #: found no admissible law and checked all 40; most others stopped at the second duration),
 #: and an iteration's fixed cost (a few kernels over a block of 8 samples) was ~a third of a
 #: one-law iteration's. Two durations (8 laws) per iteration measured fastest (``/tmp``
-#: micro-benchmark, 8 samples): 0.55x the time of a law at a time where none is admissible,
-#: 1.0x where the second duration's first law is; 4 laws 0.61x, 20 laws 0.51x and 1.0x.
+#: micro-benchmark, 8 samples): 0.55x the time of a law at a time where none is admissible
+#: (4 laws 0.61x, 20 laws 0.51x), 1.0x where the second duration's first law is. With the
+#: rollout's planning blocks of 2 (``rollout.PLAN_BLOCK``), 1, 3 and 5 durations ran within
+#: the machine's noise of 2 (``benchmarks/rollout_rate.py``).
 DURATIONS_PER_CHECK = 2
 #: Added to the longest candidate duration of :func:`line_plan_checked` [s].
 T_EXTRA = 2.0
