@@ -97,7 +97,7 @@ def computed_once(tree: Any, live: jax.Array) -> Any:
     there: no buffer is written for it. A stage output read by several later stages is then
     computed again in each, from all of its inputs: in the batch rollout, the command's
     tension distribution and motor torques (eq. 7) were computed again inside the metric
-    update's row stacks (their largest kernels, ~13 % of a step's samples) and the plant's
+    update's row stacks (their largest kernels, ~14 % of a step's samples) and the plant's
     substeps. A branch's results are buffers, so the consumers read them.
     ``jax.lax.optimization_barrier`` does not do this on XLA:CPU (its barriers are removed
     before fusion). Values and derivatives are those of ``tree`` (under ``jax.vmap`` with

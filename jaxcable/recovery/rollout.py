@@ -933,7 +933,7 @@ def _step(ctx: StepContext, cases, l0, carry: Carry, record: bool, sensed: Sense
             cases, sensed, tr, lout.a_along, conn
         )
     # Read by the plant and the metrics: computed once (without, its tension distribution and
-    # torques were computed again inside the metric update's kernels: ~15 % of a step).
+    # torques were computed again inside the metric update's kernels: ~14 % of a step).
     cmd = computed_once(cmd, ctx.t >= 0)
     with jax.named_scope("plant_substeps"):
         pl = plant_substeps(ctx, cases, l0, carry, cmd)
